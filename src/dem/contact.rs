@@ -1,0 +1,141 @@
+//! Contacts: the per-pair history (state) and the kernel that applies the three laws to one
+//! contact (MODEL.md §2–5).
+
+use nalgebra::Vector3;
+use serde::{Deserialize, Serialize};
+
+use super::laws::{self, rolling::RollingParams};
+use super::material::{PairParams, PairTangential};
+
+/// History and last response of one candidate contact (grain–grain or grain–wall).
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct ContactState {
+    /// Whether the bodies overlap (δ > 0). The springs exist only while true.
+    pub touching: bool,
+    /// Whether the tangential force was at the sliding limit in the last step.
+    pub sliding: bool,
+    /// Whether the rolling moment was at its cap ζ|m̄| in the last step.
+    pub rolling_plastic: bool,
+    /// Tangential spring u_t, m (4.17).
+    pub tangential_spring: Vector3<f64>,
+    /// Rolling spring ϕ_r, rad (4.24).
+    pub rolling_spring: Vector3<f64>,
+    /// Normal force magnitude f_n of the last step, N.
+    pub normal_force: f64,
+    /// Tangential force on the first body (i, or the grain), N.
+    pub tangential_force: Vector3<f64>,
+    /// Rolling moment on the first body, N·m.
+    pub rolling_moment: Vector3<f64>,
+}
+
+impl ContactState {
+    /// Opens the contact: the histories are dropped (MODEL.md §4).
+    #[inline]
+    pub fn release(&mut self) {
+        *self = ContactState::default();
+    }
+}
+
+/// A candidate grain pair (i < j) of the Verlet list, with its contact state.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct PairContact {
+    pub i: u32,
+    pub j: u32,
+    pub state: ContactState,
+}
+
+/// A candidate grain–wall pair, with its contact state.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct WallContact {
+    pub grain: u32,
+    pub wall: u16,
+    pub state: ContactState,
+}
+
+/// Geometry and kinematics of one touching contact, seen from the first body i.
+#[derive(Debug, Clone, Copy)]
+pub struct ContactKinematics {
+    /// Unit normal from i towards the partner.
+    pub n: Vector3<f64>,
+    /// Overlap δ > 0, m.
+    pub delta: f64,
+    /// Effective radius R* = r_ij/2, m (wall: r_i).
+    pub r_star: f64,
+    /// Effective mass m*, kg (wall: m_i).
+    pub m_star: f64,
+    /// Velocity of i's contact point relative to the partner's, v_c, m/s.
+    pub v_c: Vector3<f64>,
+    /// Relative angular velocity ω_i − ω_j, rad/s.
+    pub omega_rel: Vector3<f64>,
+}
+
+/// What one contact contributes, seen from i.
+#[derive(Debug, Clone, Copy)]
+pub struct ContactResponse {
+    /// Total force on i: −f_n n + f_t, N.
+    pub force: Vector3<f64>,
+    /// Tangential force on i, N (its torque arm is the caller's).
+    pub tangential: Vector3<f64>,
+    /// Rolling moment on i, N·m.
+    pub moment: Vector3<f64>,
+    /// Elastic energy stored (normal, tangential and rolling springs), J.
+    pub energy: f64,
+    /// Frictional power: sliding plus plastic rolling, W.
+    pub friction_power: f64,
+    /// Viscous power of the normal, tangential and rolling dashpots, W.
+    pub damping_power: f64,
+}
+
+/// Applies the normal, tangential and rolling laws to one touching contact and advances its
+/// history by `dt` (s; 0 evaluates without advancing).
+#[inline]
+pub fn evaluate(p: &PairParams, k: &ContactKinematics, st: &mut ContactState, dt: f64) -> ContactResponse {
+    let n = k.n;
+    let vn = k.v_c.dot(&n);
+    // δ̇ = (v_i − v_j)·n: the rotational terms of v_c are perpendicular to n.
+    let normal = laws::normal_force(&p.normal, k.delta, vn, k.r_star, k.m_star);
+    let v_t = k.v_c - n * vn;
+    let k_t = match p.tangential {
+        PairTangential::Constant(kt) => kt,
+        PairTangential::Mindlin { g_star } => 8.0 * g_star * (k.r_star * k.delta).sqrt(),
+    };
+    let tan = laws::tangential_force(
+        &mut st.tangential_spring,
+        &n,
+        &v_t,
+        dt,
+        k_t,
+        p.tangential_damping,
+        p.static_friction,
+        p.dynamic_friction,
+        normal.force,
+    );
+    let mut damping_power = normal.dissipation;
+    if !tan.sliding {
+        damping_power += p.tangential_damping * v_t.norm_squared();
+    }
+    let mut friction_power = tan.dissipation;
+    let mut energy = normal.energy + tan.energy;
+    let mut moment = Vector3::zeros();
+    st.rolling_plastic = false;
+    if p.rolling_shape > 0.0 {
+        let d_n = if p.rolling_damping { normal.damping } else { 0.0 };
+        let rp = RollingParams::new(p.rolling_shape, 2.0 * k.r_star, p.rolling_stiffness, d_n, normal.force, p.rolling_limit);
+        let w = k.omega_rel * dt;
+        let dphi_r = w - n * n.dot(&w); // (4.9): twisting is not resisted
+        let roll = laws::rolling_moment(&mut st.rolling_spring, &n, &dphi_r, dt, &rp);
+        moment = roll.moment;
+        st.rolling_plastic = roll.plastic;
+        friction_power += roll.dissipation;
+        energy += roll.energy;
+        if !roll.plastic && dt > 0.0 {
+            damping_power += rp.damping * (dphi_r / dt).norm_squared();
+        }
+    }
+    st.touching = true;
+    st.sliding = tan.sliding;
+    st.normal_force = normal.force;
+    st.tangential_force = tan.force;
+    st.rolling_moment = moment;
+    ContactResponse { force: tan.force - n * normal.force, tangential: tan.force, moment, energy, friction_power, damping_power }
+}

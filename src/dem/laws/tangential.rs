@@ -1,0 +1,105 @@
+//! Coulomb stick/slip with a tangential spring history (4.17), (4.18), MODEL.md §4.
+
+use nalgebra::Vector3;
+
+use super::rotate_into_tangent_plane;
+
+/// Result of a tangential-law evaluation.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TangentialResponse {
+    /// Tangential force on particle i, N (on j: the negative).
+    pub force: Vector3<f64>,
+    /// Whether the contact slid this step.
+    pub sliding: bool,
+    /// Power dissipated by sliding |f_t·v_t|, W (zero while sticking).
+    pub dissipation: f64,
+    /// Energy stored in the spring ½ K_t |u_t|², J.
+    pub energy: f64,
+}
+
+/// Advances the spring `spring` (u_t, m) of a contact with unit normal `n` by one step
+/// `dt` (s) with the tangential velocity `v_t` (m/s) of i's contact point relative to j's,
+/// and returns the force on i.
+///
+/// 1. rotate u_t into the current tangent plane, keeping its length;
+/// 2. u_t += v_t Δt;
+/// 3. trial f_t = −K_t u_t − D_t v_t  (4.17), with K_t in N/m, D_t in N·s/m;
+/// 4. stick while |f_t| ≤ μ_s f_n; else slide (4.18): f_t = −μ_d f_n t̂, t̂ = v_t/|v_t|
+///    (u_t/|u_t| if |v_t| vanishes), and u_t = −f_t/K_t so the spring holds no more than the
+///    sliding force and cannot release energy it never stored.
+///
+/// `dt = 0` evaluates the force without advancing the history (used for the initial force).
+#[allow(clippy::too_many_arguments)]
+#[inline]
+pub fn tangential_force(
+    spring: &mut Vector3<f64>,
+    n: &Vector3<f64>,
+    v_t: &Vector3<f64>,
+    dt: f64,
+    k_t: f64,
+    d_t: f64,
+    mu_s: f64,
+    mu_d: f64,
+    f_n: f64,
+) -> TangentialResponse {
+    rotate_into_tangent_plane(spring, n);
+    *spring += v_t * dt;
+    let trial = -*spring * k_t - v_t * d_t;
+    let limit = mu_s * f_n;
+    if trial.norm_squared() <= limit * limit {
+        return TangentialResponse { force: trial, sliding: false, dissipation: 0.0, energy: 0.5 * k_t * spring.norm_squared() };
+    }
+    let v_len = v_t.norm();
+    let s_len = spring.norm();
+    let dir = if v_len > f64::EPSILON * (1.0 + s_len / dt.max(f64::MIN_POSITIVE)) {
+        v_t / v_len
+    } else if s_len > 0.0 {
+        *spring / s_len
+    } else {
+        Vector3::zeros()
+    };
+    let force = -dir * (mu_d * f_n);
+    *spring = if k_t > 0.0 { -force / k_t } else { Vector3::zeros() };
+    TangentialResponse {
+        force,
+        sliding: true,
+        dissipation: force.dot(v_t).abs(),
+        energy: 0.5 * k_t * spring.norm_squared(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const N: Vector3<f64> = Vector3::new(0.0, 0.0, 1.0);
+
+    #[test]
+    fn sticks_below_static_limit() {
+        let mut s = Vector3::zeros();
+        let v = Vector3::new(1e-3, 0.0, 0.0);
+        // One step of 1 ms: u = 1e-6 m, f = −500 N/mm · 1e-6 m = −0.5 N, limit 0.24·10 N.
+        let r = tangential_force(&mut s, &N, &v, 1e-3, 5e5, 0.0, 0.24, 0.166, 10.0);
+        assert!(!r.sliding);
+        assert!((r.force.x + 0.5).abs() < 1e-12);
+    }
+
+    #[test]
+    fn slides_at_dynamic_limit_and_caps_spring() {
+        let mut s = Vector3::new(1e-5, 0.0, 0.0); // 5 N stored, limit 2.4 N
+        let v = Vector3::new(1e-3, 0.0, 0.0);
+        let r = tangential_force(&mut s, &N, &v, 1e-6, 5e5, 0.0, 0.24, 0.166, 10.0);
+        assert!(r.sliding);
+        assert!((r.force.x + 1.66).abs() < 1e-12);
+        assert!((s.x - 1.66 / 5e5).abs() < 1e-18);
+        assert!((r.dissipation - 1.66e-3).abs() < 1e-15);
+    }
+
+    #[test]
+    fn spring_is_rotated_not_shortened() {
+        let mut s = Vector3::new(1.0, 0.0, 1.0);
+        rotate_into_tangent_plane(&mut s, &N);
+        assert!((s.norm() - 2f64.sqrt()).abs() < 1e-15);
+        assert_eq!(s.z, 0.0);
+    }
+}

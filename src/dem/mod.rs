@@ -1,0 +1,20 @@
+//! The discrete-element core: a plain library with no Bevy, egui or rerun import.
+//!
+//! Three layers: what the system is ([`particles`], [`walls`], [`material`], [`contact`]),
+//! how it evolves ([`laws`], [`sim`], [`neighbor`], [`timestep`]), and the saved state
+//! ([`sim::SimState`], serde) kept apart from scratch workspace.
+
+pub mod contact;
+pub mod laws;
+pub mod material;
+pub mod neighbor;
+pub mod particles;
+pub mod rng;
+pub mod sim;
+pub mod timestep;
+pub mod walls;
+
+pub use material::{Material, PairTable};
+pub use particles::{Motion, Particles};
+pub use sim::{SimError, SimState, Simulation};
+pub use walls::{Wall, WallShape};

@@ -1,0 +1,109 @@
+//! Grains as structure-of-arrays, indexed by `usize` handles (MODEL.md §1).
+
+use nalgebra::{UnitQuaternion, Vector3};
+use serde::{Deserialize, Serialize};
+
+/// How a particle's motion is governed: free, or with prescribed translational and/or
+/// angular velocity (a fixed particle prescribes both as zero). A prescribed component
+/// ignores forces; the force that the drive must supply is still computed (reactions).
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct Motion {
+    /// Prescribed velocity, m/s.
+    pub velocity: Option<Vector3<f64>>,
+    /// Prescribed angular velocity, rad/s.
+    pub angular_velocity: Option<Vector3<f64>>,
+}
+
+impl Motion {
+    /// A particle held in place, unable to translate or rotate.
+    pub const FIXED: Motion = Motion { velocity: Some(Vector3::new(0.0, 0.0, 0.0)), angular_velocity: Some(Vector3::new(0.0, 0.0, 0.0)) };
+
+    /// Whether neither translation nor rotation is prescribed.
+    pub fn is_free(&self) -> bool {
+        self.velocity.is_none() && self.angular_velocity.is_none()
+    }
+}
+
+/// The grains: rigid spheres. Every vector has one entry per particle.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct Particles {
+    /// Centre x_i, m.
+    pub position: Vec<Vector3<f64>>,
+    /// Velocity v_i, m/s.
+    pub velocity: Vec<Vector3<f64>>,
+    /// Orientation q_i (unit quaternion, body → world).
+    pub orientation: Vec<UnitQuaternion<f64>>,
+    /// Angular velocity ω_i, rad/s.
+    pub angular_velocity: Vec<Vector3<f64>>,
+    /// Accumulated rotation vector ϕ̄_i = ∫ω_i dt, rad (not the orientation's logarithm once
+    /// rotations are large; needed by the homogenisation and the rotation overlays).
+    pub rotation: Vec<Vector3<f64>>,
+    /// Radius r_i, m.
+    pub radius: Vec<f64>,
+    /// Mass m_i, kg.
+    pub mass: Vec<f64>,
+    /// Moment of inertia Θ_i = (2/5) m_i r_i², kg·m².
+    pub inertia: Vec<f64>,
+    /// Total force f_i of the last force evaluation, N.
+    pub force: Vec<Vector3<f64>>,
+    /// Total torque of the last force evaluation, N·m.
+    pub torque: Vec<Vector3<f64>>,
+    /// Material index into the simulation's material list.
+    pub material: Vec<u16>,
+    /// Motion constraint.
+    pub motion: Vec<Motion>,
+    /// Frictionally dissipated energy (sliding and plastic rolling), J; half of each
+    /// contact's dissipation goes to each partner (MODEL.md §4; Fig 5.7).
+    pub dissipated: Vec<f64>,
+}
+
+impl Particles {
+    /// Number of particles.
+    pub fn len(&self) -> usize {
+        self.position.len()
+    }
+
+    /// Whether there are no particles.
+    pub fn is_empty(&self) -> bool {
+        self.position.is_empty()
+    }
+
+    /// Appends a sphere of radius `radius` (m) and density `density` (kg/m³) at rest at
+    /// `position`; returns its index.
+    pub fn push(&mut self, position: Vector3<f64>, radius: f64, density: f64, material: u16) -> usize {
+        let mass = density * 4.0 / 3.0 * std::f64::consts::PI * radius.powi(3);
+        self.position.push(position);
+        self.velocity.push(Vector3::zeros());
+        self.orientation.push(UnitQuaternion::identity());
+        self.angular_velocity.push(Vector3::zeros());
+        self.rotation.push(Vector3::zeros());
+        self.radius.push(radius);
+        self.mass.push(mass);
+        self.inertia.push(0.4 * mass * radius * radius);
+        self.force.push(Vector3::zeros());
+        self.torque.push(Vector3::zeros());
+        self.material.push(material);
+        self.motion.push(Motion::default());
+        self.dissipated.push(0.0);
+        self.len() - 1
+    }
+
+    /// Linear momentum Σ m v, kg·m/s.
+    pub fn linear_momentum(&self) -> Vector3<f64> {
+        self.mass.iter().zip(&self.velocity).map(|(m, v)| v * *m).sum()
+    }
+
+    /// Angular momentum about the origin Σ (x × m v + Θ ω), kg·m²/s.
+    pub fn angular_momentum(&self) -> Vector3<f64> {
+        (0..self.len())
+            .map(|i| self.position[i].cross(&(self.velocity[i] * self.mass[i])) + self.angular_velocity[i] * self.inertia[i])
+            .sum()
+    }
+
+    /// Kinetic energy Σ ½ m v² + ½ Θ ω², J.
+    pub fn kinetic_energy(&self) -> f64 {
+        (0..self.len())
+            .map(|i| 0.5 * (self.mass[i] * self.velocity[i].norm_squared() + self.inertia[i] * self.angular_velocity[i].norm_squared()))
+            .sum()
+    }
+}

@@ -1,0 +1,775 @@
+//! The simulation: saved state (serde), scratch workspace, and the fixed sequence of a step.
+//!
+//! One step of velocity Verlet (MODEL.md §8), in this order:
+//! 1. **kick–drift**: v += Δt/2 · f/m, ω += Δt/2 · τ/Θ, then x += Δt v, q ← exp(Δt ω) q
+//!    (renormalised), ϕ̄ += Δt ω; prescribed velocities replace the kick; walls translate.
+//! 2. **neighbours**: rebuild the Verlet lists when the skin criterion says so
+//!    ([`crate::dem::neighbor`]), carrying every contact history over.
+//! 3. **forces**: body forces, then grain pairs in list order, then grain–wall contacts, with
+//!    the half-step velocities (the laws of [`crate::dem::laws`] through
+//!    [`crate::dem::contact::evaluate`]).
+//! 4. **kick**: v += Δt/2 · f/m; kinetic energy and external power.
+//! 5. **guard**: a non-finite value, or mechanical energy growing past
+//!    [`ENERGY_GROWTH_FACTOR`] × all energy ever supplied, stops the run with an error naming
+//!    the step and the particle.
+//!
+//! Determinism: every reduction runs over fixed chunks in a fixed order, and forces on a
+//! particle are summed in contact-list order on one thread or many, so results are bitwise
+//! identical for any thread count.
+
+use nalgebra::{UnitQuaternion, Vector3};
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+use thiserror::Error;
+
+use super::contact::{ContactKinematics, ContactState, PairContact, WallContact, evaluate};
+use super::material::{Material, MaterialError, PairTable};
+use super::neighbor::CellGrid;
+use super::particles::{Motion, Particles};
+use super::rng::Rng;
+use super::timestep::{CriticalStep, critical_time_step};
+use super::walls::{Wall, WallColliders};
+
+/// Contacts per task in the force loop, and per partial sum of the energy reductions.
+pub const PAIR_CHUNK: usize = 1024;
+/// Particles per task in the integration loops, and per partial sum.
+pub const PARTICLE_CHUNK: usize = 1024;
+/// The guard's threshold: mechanical energy (kinetic + elastic) may not exceed this multiple
+/// of all the energy the run was ever given (its initial mechanical energy plus the positive
+/// external work). A stable Verlet step near its limit (0.95 Δt_c) shows up to ~10× the
+/// true kinetic energy at full steps (its shadow energy is ½mv²(1−(ωΔt/2)²) + ½kx²); an
+/// unstable one grows by ~1.9× per step and passes 20× within a few dozen steps.
+pub const ENERGY_GROWTH_FACTOR: f64 = 20.0;
+
+/// The energy account of a run, J.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct EnergyLedger {
+    /// Kinetic energy Σ ½mv² + ½Θω² after the last step.
+    pub kinetic: f64,
+    /// Elastic energy stored in all contact springs after the last step.
+    pub elastic: f64,
+    /// Cumulative frictional dissipation (sliding + plastic rolling).
+    pub friction: f64,
+    /// Cumulative viscous dissipation (normal, tangential and rolling dashpots).
+    pub damping: f64,
+    /// Cumulative work done on the grains from outside (walls, drives, gravity), signed.
+    pub external_work: f64,
+    /// Cumulative positive external work: the energy ever supplied.
+    pub energy_input: f64,
+    /// Mechanical energy at the start of the run.
+    pub initial: f64,
+}
+
+impl EnergyLedger {
+    /// Kinetic plus elastic energy, J.
+    pub fn mechanical(&self) -> f64 {
+        self.kinetic + self.elastic
+    }
+
+    /// Total dissipated energy (friction and damping), J.
+    pub fn dissipated(&self) -> f64 {
+        self.friction + self.damping
+    }
+}
+
+/// Everything that defines a run at one instant; serialisable for checkpoints and exact
+/// resume. Scratch data lives in [`Workspace`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SimState {
+    /// Simulated time, s.
+    pub time: f64,
+    /// Steps taken.
+    pub step: u64,
+    /// Time step Δt, s.
+    pub dt: f64,
+    /// Gravitational acceleration, m/s².
+    pub gravity: Vector3<f64>,
+    /// Verlet skin, m: extra distance in the neighbour lists (see [`crate::dem::neighbor`]).
+    pub skin: f64,
+    /// Run with Δt above the estimated critical step (stability studies); the guard still acts.
+    pub allow_above_critical: bool,
+    pub materials: Vec<Material>,
+    pub particles: Particles,
+    pub walls: Vec<Wall>,
+    /// Candidate grain pairs with their histories, sorted by (i, j).
+    pub pairs: Vec<PairContact>,
+    /// Candidate grain–wall pairs with their histories, sorted by (grain, wall).
+    pub wall_contacts: Vec<WallContact>,
+    pub energy: EnergyLedger,
+    pub rng: Rng,
+}
+
+impl SimState {
+    /// An empty state with the given materials, time step `dt` (s) and skin (m).
+    pub fn new(materials: Vec<Material>, dt: f64, skin: f64, seed: u64) -> Self {
+        Self {
+            time: 0.0,
+            step: 0,
+            dt,
+            gravity: Vector3::zeros(),
+            skin,
+            allow_above_critical: false,
+            materials,
+            particles: Particles::default(),
+            walls: vec![],
+            pairs: vec![],
+            wall_contacts: vec![],
+            energy: EnergyLedger::default(),
+            rng: Rng::new(seed),
+        }
+    }
+
+    /// The candidate entry of the grain pair (i, j), in either order.
+    pub fn pair(&self, i: usize, j: usize) -> Option<&PairContact> {
+        let key = (i.min(j) as u32, i.max(j) as u32);
+        self.pairs.binary_search_by_key(&key, |c| (c.i, c.j)).ok().map(|k| &self.pairs[k])
+    }
+
+    /// Number of touching contacts (grain pairs, grain–wall).
+    pub fn contact_count(&self) -> (usize, usize) {
+        (self.pairs.iter().filter(|c| c.state.touching).count(), self.wall_contacts.iter().filter(|c| c.state.touching).count())
+    }
+}
+
+/// Why a run stopped or could not start.
+#[derive(Debug, Error, PartialEq)]
+pub enum SimError {
+    #[error(transparent)]
+    Material(#[from] MaterialError),
+    #[error("invalid state: {0}")]
+    Invalid(String),
+    #[error(
+        "time step {dt:e} s exceeds the critical step {critical:e} s ({mode}); choose a smaller step, or set allow_above_critical for a stability study"
+    )]
+    TimeStepAboveCritical { dt: f64, critical: f64, mode: String },
+    #[error("non-finite {quantity} of particle {particle} at step {step} (t = {time:e} s): the integration diverged")]
+    NonFinite { step: u64, time: f64, particle: usize, quantity: &'static str },
+    #[error(
+        "energy grows without a source at step {step} (t = {time:e} s): mechanical energy {energy:e} J > {factor}× the {supplied:e} J ever supplied; fastest particle {particle}. The time step {dt:e} s is probably above the stable limit"
+    )]
+    EnergyGrowth { step: u64, time: f64, particle: usize, energy: f64, supplied: f64, factor: f64, dt: f64 },
+}
+
+/// Per-pair result of the parallel force pass, gathered per particle afterwards.
+#[derive(Debug, Clone, Copy, Default)]
+struct PairOut {
+    touching: bool,
+    force_i: Vector3<f64>,
+    torque_i: Vector3<f64>,
+    torque_j: Vector3<f64>,
+    friction: f64,
+}
+
+/// Partial sums of one chunk of contacts.
+#[derive(Debug, Clone, Copy, Default)]
+struct ContactSums {
+    elastic: f64,
+    friction: f64,
+    damping: f64,
+}
+
+impl ContactSums {
+    fn add(&mut self, o: &ContactSums) {
+        self.elastic += o.elastic;
+        self.friction += o.friction;
+        self.damping += o.damping;
+    }
+}
+
+/// Counters a profiler or the benchmark reads.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct StepStats {
+    /// Neighbour-list rebuilds so far.
+    pub rebuilds: u64,
+}
+
+/// Scratch data of a running simulation: rebuilt from the state, never saved.
+struct Workspace {
+    table: PairTable,
+    grid: CellGrid,
+    colliders: WallColliders,
+    ref_position: Vec<Vector3<f64>>,
+    ref_radius: Vec<f64>,
+    ref_wall: Vec<Vector3<f64>>,
+    max_displacement: f64,
+    max_growth: f64,
+    pool: Option<rayon::ThreadPool>,
+    pair_out: Vec<PairOut>,
+    /// CSR of pair slots per particle: entry = slot << 1 | (particle is j).
+    adjacency_start: Vec<u32>,
+    adjacency: Vec<u32>,
+    stats: StepStats,
+}
+
+/// Read-only particle data the pair kernel needs.
+#[derive(Clone, Copy)]
+struct View<'a> {
+    x: &'a [Vector3<f64>],
+    v: &'a [Vector3<f64>],
+    w: &'a [Vector3<f64>],
+    r: &'a [f64],
+    m: &'a [f64],
+    mat: &'a [u16],
+}
+
+/// One grain pair: geometry, the laws, and what each side receives. `None` if apart.
+#[inline]
+fn eval_pair(view: View, table: &PairTable, c: &mut PairContact, dt: f64) -> Option<(PairOut, ContactSums)> {
+    let (i, j) = (c.i as usize, c.j as usize);
+    let d = view.x[j] - view.x[i];
+    let (ri, rj) = (view.r[i], view.r[j]);
+    let sum = ri + rj;
+    let dist2 = d.norm_squared();
+    if dist2 >= sum * sum {
+        if c.state.touching {
+            c.state.release();
+        }
+        return None;
+    }
+    let dist = dist2.sqrt();
+    let n = d / dist;
+    let delta = sum - dist;
+    // Branch lengths to the middle of the overlap, so both bodies see one contact point
+    // (MODEL.md §2 uses r_i n; with it a frictional pair would gain δ n × f_t of angular
+    // momentum per step, see the momentum test).
+    let (bi, bj) = (ri - 0.5 * delta, rj - 0.5 * delta);
+    let (mi, mj) = (view.m[i], view.m[j]);
+    let k = ContactKinematics {
+        n,
+        delta,
+        r_star: ri * rj / sum,
+        m_star: mi * mj / (mi + mj),
+        // (4.6) in kinematically exact form: v_c = v_i − v_j + (b_i ω_i + b_j ω_j) × n.
+        v_c: view.v[i] - view.v[j] + (view.w[i] * bi + view.w[j] * bj).cross(&n),
+        omega_rel: view.w[i] - view.w[j],
+    };
+    let p = table.get(view.mat[i], view.mat[j]);
+    let resp = evaluate(p, &k, &mut c.state, dt);
+    let arm = n.cross(&resp.tangential);
+    let out = PairOut {
+        touching: true,
+        force_i: resp.force,
+        torque_i: arm * bi + resp.moment,
+        torque_j: arm * bj - resp.moment,
+        friction: resp.friction_power * dt,
+    };
+    Some((out, ContactSums { elastic: resp.energy, friction: resp.friction_power * dt, damping: resp.damping_power * dt }))
+}
+
+/// The kick–drift half of velocity Verlet over one chunk of particles. Returns the largest
+/// displacement and radius growth since the last neighbour build.
+#[allow(clippy::too_many_arguments)]
+fn kick_drift_chunk(
+    dt: f64,
+    x: &mut [Vector3<f64>],
+    v: &mut [Vector3<f64>],
+    q: &mut [UnitQuaternion<f64>],
+    w: &mut [Vector3<f64>],
+    phi: &mut [Vector3<f64>],
+    f: &[Vector3<f64>],
+    t: &[Vector3<f64>],
+    m: &[f64],
+    inertia: &[f64],
+    motion: &[Motion],
+    r: &[f64],
+    x_ref: &[Vector3<f64>],
+    r_ref: &[f64],
+) -> (f64, f64) {
+    let half = 0.5 * dt;
+    let mut max_d2 = 0.0f64;
+    let mut max_growth = 0.0f64;
+    for a in 0..x.len() {
+        v[a] = match motion[a].velocity {
+            Some(vp) => vp,
+            None => v[a] + f[a] * (half / m[a]),
+        };
+        w[a] = match motion[a].angular_velocity {
+            Some(wp) => wp,
+            None => w[a] + t[a] * (half / inertia[a]),
+        };
+        x[a] += v[a] * dt;
+        let rot = w[a] * dt;
+        phi[a] += rot;
+        if rot != Vector3::zeros() {
+            q[a] = UnitQuaternion::new_normalize((UnitQuaternion::from_scaled_axis(rot) * q[a]).into_inner());
+        }
+        max_d2 = max_d2.max((x[a] - x_ref[a]).norm_squared());
+        max_growth = max_growth.max(r[a] - r_ref[a]);
+    }
+    (max_d2.sqrt(), max_growth)
+}
+
+/// The closing kick over one chunk: returns (kinetic energy, external power) where the
+/// power is that of gravity on free particles and of the drives on prescribed ones, computed
+/// with the half-step velocities the forces were evaluated with.
+#[allow(clippy::too_many_arguments)]
+fn kick_chunk(
+    dt: f64,
+    gravity: &Vector3<f64>,
+    v: &mut [Vector3<f64>],
+    w: &mut [Vector3<f64>],
+    f: &[Vector3<f64>],
+    t: &[Vector3<f64>],
+    m: &[f64],
+    inertia: &[f64],
+    motion: &[Motion],
+) -> (f64, f64) {
+    let half = 0.5 * dt;
+    let mut ke = 0.0;
+    let mut power = 0.0;
+    for a in 0..v.len() {
+        let body = gravity * m[a];
+        match motion[a].velocity {
+            // The drive cancels the contact force: it puts in −f_contact·v.
+            Some(vp) => power -= (f[a] - body).dot(&vp),
+            None => {
+                power += body.dot(&v[a]);
+                v[a] += f[a] * (half / m[a]);
+            }
+        }
+        match motion[a].angular_velocity {
+            Some(wp) => power -= t[a].dot(&wp),
+            None => w[a] += t[a] * (half / inertia[a]),
+        }
+        ke += 0.5 * (m[a] * v[a].norm_squared() + inertia[a] * w[a].norm_squared());
+    }
+    (ke, power)
+}
+
+/// A running simulation: the state and the workspace that steps it.
+pub struct Simulation {
+    /// The saved state. Change particle radii or positions through it only between steps,
+    /// and call [`Simulation::invalidate_neighbours`] afterwards.
+    pub state: SimState,
+    ws: Workspace,
+}
+
+impl Simulation {
+    /// Validates `state`, mixes the materials, checks the time step against the critical step
+    /// and evaluates the initial forces. `threads` = 1 runs on the calling thread.
+    pub fn new(state: SimState, threads: usize) -> Result<Self, SimError> {
+        validate(&state)?;
+        let table = PairTable::build(&state.materials)?;
+        for (i, &m) in state.particles.material.iter().enumerate() {
+            if state.materials[m as usize].rigid {
+                return Err(SimError::Invalid(format!("particle {i} has the rigid material '{}'; only walls may be rigid", state.materials[m as usize].name)));
+            }
+        }
+        let critical = critical_time_step(&state, &table);
+        if let Some(limit) = critical.smallest() {
+            if state.dt > limit.dt && !state.allow_above_critical {
+                return Err(SimError::TimeStepAboveCritical { dt: state.dt, critical: limit.dt, mode: limit.mode });
+            }
+        }
+        let pool = if threads > 1 {
+            Some(rayon::ThreadPoolBuilder::new().num_threads(threads).build().map_err(|e| SimError::Invalid(format!("thread pool: {e}")))?)
+        } else {
+            None
+        };
+        let colliders = WallColliders::new(&state.walls);
+        let mut sim = Simulation {
+            state,
+            ws: Workspace {
+                table,
+                grid: CellGrid::default(),
+                colliders,
+                ref_position: vec![],
+                ref_radius: vec![],
+                ref_wall: vec![],
+                max_displacement: 0.0,
+                max_growth: 0.0,
+                pool,
+                pair_out: vec![],
+                adjacency_start: vec![],
+                adjacency: vec![],
+                stats: StepStats::default(),
+            },
+        };
+        sim.rebuild_neighbours();
+        if sim.state.step == 0 {
+            // Forces at t = 0 without advancing any history (a resumed state has its own).
+            let p_walls = sim.compute_forces(0.0);
+            let _ = p_walls;
+            let (ke, _) = sim.kinetic_and_power(0.0);
+            sim.state.energy.kinetic = ke;
+            sim.state.energy.initial = sim.state.energy.mechanical();
+        }
+        Ok(sim)
+    }
+
+    /// The critical time steps of the current state.
+    pub fn critical_time_step(&self) -> CriticalStep {
+        critical_time_step(&self.state, &self.ws.table)
+    }
+
+    /// Mixed contact parameters.
+    pub fn pair_table(&self) -> &PairTable {
+        &self.ws.table
+    }
+
+    /// Counters.
+    pub fn stats(&self) -> &StepStats {
+        &self.ws.stats
+    }
+
+    /// Forces a neighbour rebuild before the next force evaluation (after editing radii or
+    /// positions by hand).
+    pub fn invalidate_neighbours(&mut self) {
+        self.ws.max_displacement = f64::INFINITY;
+    }
+
+    /// Advances one step Δt = `state.dt` (see the module documentation for the sequence).
+    pub fn step(&mut self) -> Result<(), SimError> {
+        let dt = self.state.dt;
+        self.kick_drift(dt);
+        let wall_travel = self.state.walls.iter().zip(&self.ws.ref_wall).map(|(w, r)| (w.position - r).norm()).fold(0.0, f64::max);
+        let d = self.ws.max_displacement + self.ws.max_growth;
+        if 2.0 * d > self.state.skin || d + wall_travel > self.state.skin {
+            self.rebuild_neighbours();
+        }
+        let wall_power = self.compute_forces(dt);
+        let (ke, power) = self.kinetic_and_power(dt);
+        let e = &mut self.state.energy;
+        e.kinetic = ke;
+        let p = power + wall_power;
+        e.external_work += p * dt;
+        e.energy_input += p.max(0.0) * dt;
+        self.state.time += dt;
+        self.state.step += 1;
+        self.guard()
+    }
+
+    /// Steps `n` times, stopping at the first error.
+    pub fn run_steps(&mut self, n: u64) -> Result<(), SimError> {
+        for _ in 0..n {
+            self.step()?;
+        }
+        Ok(())
+    }
+
+    fn kick_drift(&mut self, dt: f64) {
+        let ws = &mut self.ws;
+        let p = &mut self.state.particles;
+        let Particles { position, velocity, orientation, angular_velocity, rotation, radius, mass, inertia, force, torque, motion, .. } = p;
+        let (disp, growth) = match &ws.pool {
+            None => kick_drift_chunk(
+                dt, position, velocity, orientation, angular_velocity, rotation, force, torque, mass, inertia, motion, radius, &ws.ref_position, &ws.ref_radius,
+            ),
+            Some(pool) => pool.install(|| {
+                let c = PARTICLE_CHUNK;
+                (
+                    position.par_chunks_mut(c),
+                    velocity.par_chunks_mut(c),
+                    orientation.par_chunks_mut(c),
+                    angular_velocity.par_chunks_mut(c),
+                    rotation.par_chunks_mut(c),
+                    force.par_chunks(c),
+                    torque.par_chunks(c),
+                    mass.par_chunks(c),
+                    inertia.par_chunks(c),
+                    motion.par_chunks(c),
+                    radius.par_chunks(c),
+                    (ws.ref_position.par_chunks(c), ws.ref_radius.par_chunks(c)),
+                )
+                    .into_par_iter()
+                    .map(|(x, v, q, w, phi, f, t, m, i, mo, r, (xr, rr))| kick_drift_chunk(dt, x, v, q, w, phi, f, t, m, i, mo, r, xr, rr))
+                    .reduce(|| (0.0, 0.0), |a, b| (a.0.max(b.0), a.1.max(b.1)))
+            }),
+        };
+        ws.max_displacement = ws.max_displacement.max(disp);
+        ws.max_growth = ws.max_growth.max(growth);
+        for w in &mut self.state.walls {
+            w.position += w.velocity * dt;
+            w.displacement += w.velocity * dt;
+        }
+        ws.colliders.sync(&self.state.walls);
+    }
+
+    fn kinetic_and_power(&mut self, dt: f64) -> (f64, f64) {
+        let g = self.state.gravity;
+        let p = &mut self.state.particles;
+        let Particles { velocity, angular_velocity, mass, inertia, force, torque, motion, .. } = p;
+        let c = PARTICLE_CHUNK;
+        let parts: Vec<(f64, f64)> = match &self.ws.pool {
+            None => velocity
+                .chunks_mut(c)
+                .zip(angular_velocity.chunks_mut(c))
+                .zip(force.chunks(c).zip(torque.chunks(c)))
+                .zip(mass.chunks(c).zip(inertia.chunks(c)).zip(motion.chunks(c)))
+                .map(|(((v, w), (f, t)), ((m, i), mo))| kick_chunk(dt, &g, v, w, f, t, m, i, mo))
+                .collect(),
+            Some(pool) => pool.install(|| {
+                (velocity.par_chunks_mut(c), angular_velocity.par_chunks_mut(c), force.par_chunks(c), torque.par_chunks(c), mass.par_chunks(c), inertia.par_chunks(c), motion.par_chunks(c))
+                    .into_par_iter()
+                    .map(|(v, w, f, t, m, i, mo)| kick_chunk(dt, &g, v, w, f, t, m, i, mo))
+                    .collect()
+            }),
+        };
+        parts.iter().fold((0.0, 0.0), |a, b| (a.0 + b.0, a.1 + b.1))
+    }
+
+    /// Rebuilds the grain-pair and grain–wall candidate lists, carrying histories over.
+    fn rebuild_neighbours(&mut self) {
+        let st = &mut self.state;
+        let ws = &mut self.ws;
+        let p = &st.particles;
+        ws.stats.rebuilds += 1;
+        let r_max = p.radius.iter().cloned().fold(0.0, f64::max);
+        ws.grid.rebuild(&p.position, 2.0 * r_max + st.skin);
+        let candidates = ws.grid.candidate_pairs(&p.position, &p.radius, st.skin, ws.pool.as_ref());
+        let old = std::mem::take(&mut st.pairs);
+        let mut o = old.iter().peekable();
+        st.pairs = candidates
+            .into_iter()
+            .map(|(i, j)| {
+                while o.peek().is_some_and(|c| (c.i, c.j) < (i, j)) {
+                    o.next();
+                }
+                let state = match o.peek() {
+                    Some(c) if (c.i, c.j) == (i, j) => c.state,
+                    _ => ContactState::default(),
+                };
+                PairContact { i, j, state }
+            })
+            .collect();
+        let old = std::mem::take(&mut st.wall_contacts);
+        let mut o = old.iter().peekable();
+        let mut walls = Vec::new();
+        for g in 0..p.len() {
+            for k in 0..st.walls.len() {
+                if ws.colliders.query(k, &p.position[g], p.radius[g], st.skin).is_none() {
+                    continue;
+                }
+                let key = (g as u32, k as u16);
+                while o.peek().is_some_and(|c| (c.grain, c.wall) < key) {
+                    o.next();
+                }
+                let state = match o.peek() {
+                    Some(c) if (c.grain, c.wall) == key => c.state,
+                    _ => ContactState::default(),
+                };
+                walls.push(WallContact { grain: key.0, wall: key.1, state });
+            }
+        }
+        st.wall_contacts = walls;
+        ws.ref_position.clone_from(&p.position);
+        ws.ref_radius.clone_from(&p.radius);
+        ws.ref_wall = st.walls.iter().map(|w| w.position).collect();
+        ws.max_displacement = 0.0;
+        ws.max_growth = 0.0;
+        if ws.pool.is_some() {
+            ws.adjacency_start.clear();
+            ws.adjacency_start.resize(p.len() + 1, 0);
+            for c in &st.pairs {
+                ws.adjacency_start[c.i as usize + 1] += 1;
+                ws.adjacency_start[c.j as usize + 1] += 1;
+            }
+            for a in 0..p.len() {
+                ws.adjacency_start[a + 1] += ws.adjacency_start[a];
+            }
+            let mut fill = ws.adjacency_start.clone();
+            ws.adjacency.clear();
+            ws.adjacency.resize(2 * st.pairs.len(), 0);
+            for (k, c) in st.pairs.iter().enumerate() {
+                for (who, side) in [(c.i, 0), (c.j, 1)] {
+                    ws.adjacency[fill[who as usize] as usize] = (k as u32) << 1 | side;
+                    fill[who as usize] += 1;
+                }
+            }
+            ws.pair_out.resize(st.pairs.len(), PairOut::default());
+        }
+    }
+
+    /// Evaluates all forces and torques with history increment `dt` (0: no advance). Returns
+    /// the power the walls put into the grains, W.
+    fn compute_forces(&mut self, dt: f64) -> f64 {
+        let st = &mut self.state;
+        let ws = &mut self.ws;
+        let g = st.gravity;
+        let Particles { position, velocity, angular_velocity, radius, mass, material, force, torque, dissipated, .. } = &mut st.particles;
+        let view = View { x: position, v: velocity, w: angular_velocity, r: radius, m: mass, mat: material };
+        let table = &ws.table;
+        let mut sums = ContactSums::default();
+        match &ws.pool {
+            None => {
+                for (f, m) in force.iter_mut().zip(mass.iter()) {
+                    *f = g * *m;
+                }
+                torque.fill(Vector3::zeros());
+                for chunk in st.pairs.chunks_mut(PAIR_CHUNK) {
+                    let mut local = ContactSums::default();
+                    for c in chunk {
+                        if let Some((o, s)) = eval_pair(view, table, c, dt) {
+                            let (i, j) = (c.i as usize, c.j as usize);
+                            force[i] += o.force_i;
+                            force[j] -= o.force_i;
+                            torque[i] += o.torque_i;
+                            torque[j] += o.torque_j;
+                            dissipated[i] += 0.5 * o.friction;
+                            dissipated[j] += 0.5 * o.friction;
+                            local.add(&s);
+                        }
+                    }
+                    sums.add(&local);
+                }
+            }
+            Some(pool) => pool.install(|| {
+                let partial: Vec<ContactSums> = st
+                    .pairs
+                    .par_chunks_mut(PAIR_CHUNK)
+                    .zip(ws.pair_out.par_chunks_mut(PAIR_CHUNK))
+                    .map(|(cs, outs)| {
+                        let mut local = ContactSums::default();
+                        for (c, out) in cs.iter_mut().zip(outs.iter_mut()) {
+                            *out = match eval_pair(view, table, c, dt) {
+                                Some((o, s)) => {
+                                    local.add(&s);
+                                    o
+                                }
+                                None => PairOut::default(),
+                            };
+                        }
+                        local
+                    })
+                    .collect();
+                for s in &partial {
+                    sums.add(s);
+                }
+                let (outs, start, adj) = (&ws.pair_out, &ws.adjacency_start, &ws.adjacency);
+                (force.par_chunks_mut(PARTICLE_CHUNK), torque.par_chunks_mut(PARTICLE_CHUNK), dissipated.par_chunks_mut(PARTICLE_CHUNK)).into_par_iter().enumerate().for_each(
+                    |(chunk, (f, t, d))| {
+                        for a in 0..f.len() {
+                            let p = chunk * PARTICLE_CHUNK + a;
+                            let (mut fa, mut ta, mut da) = (g * mass[p], Vector3::zeros(), d[a]);
+                            for &e in &adj[start[p] as usize..start[p + 1] as usize] {
+                                let o = &outs[(e >> 1) as usize];
+                                if !o.touching {
+                                    continue;
+                                }
+                                if e & 1 == 0 {
+                                    fa += o.force_i;
+                                    ta += o.torque_i;
+                                } else {
+                                    fa -= o.force_i;
+                                    ta += o.torque_j;
+                                }
+                                da += 0.5 * o.friction;
+                            }
+                            f[a] = fa;
+                            t[a] = ta;
+                            d[a] = da;
+                        }
+                    },
+                );
+            }),
+        }
+        // Grain–wall contacts: few, evaluated in list order on this thread.
+        for w in &mut st.walls {
+            w.force = Vector3::zeros();
+        }
+        let mut wall_power = 0.0;
+        let mut local = ContactSums::default();
+        for c in &mut st.wall_contacts {
+            let (a, k) = (c.grain as usize, c.wall as usize);
+            let hit = ws.colliders.query(k, &position[a], radius[a], 0.0).filter(|h| h.overlap > 0.0);
+            let Some(hit) = hit else {
+                if c.state.touching {
+                    c.state.release();
+                }
+                continue;
+            };
+            let wall = &mut st.walls[k];
+            let n = hit.normal;
+            let b = radius[a] - 0.5 * hit.overlap;
+            // The wall is a partner of infinite radius and mass: R* = r_i, m* = m_i (MODEL.md §2).
+            let kin = ContactKinematics {
+                n,
+                delta: hit.overlap,
+                r_star: radius[a],
+                m_star: mass[a],
+                v_c: velocity[a] - wall.velocity + (angular_velocity[a] * b).cross(&n),
+                omega_rel: angular_velocity[a],
+            };
+            let resp = evaluate(table.get(material[a], wall.material), &kin, &mut c.state, dt);
+            force[a] += resp.force;
+            torque[a] += n.cross(&resp.tangential) * b + resp.moment;
+            dissipated[a] += resp.friction_power * dt;
+            wall.force -= resp.force;
+            wall_power += resp.force.dot(&wall.velocity);
+            local.add(&ContactSums { elastic: resp.energy, friction: resp.friction_power * dt, damping: resp.damping_power * dt });
+        }
+        sums.add(&local);
+        let e = &mut st.energy;
+        e.elastic = sums.elastic;
+        e.friction += sums.friction;
+        e.damping += sums.damping;
+        wall_power
+    }
+
+    fn guard(&self) -> Result<(), SimError> {
+        let st = &self.state;
+        let e = &st.energy;
+        let p = &st.particles;
+        if !(e.kinetic.is_finite() && e.elastic.is_finite()) {
+            for i in 0..p.len() {
+                let checks: [(&'static str, bool); 4] = [
+                    ("position", p.position[i].iter().all(|c| c.is_finite())),
+                    ("velocity", p.velocity[i].iter().all(|c| c.is_finite())),
+                    ("angular velocity", p.angular_velocity[i].iter().all(|c| c.is_finite())),
+                    ("force", p.force[i].iter().all(|c| c.is_finite())),
+                ];
+                if let Some((quantity, _)) = checks.iter().find(|c| !c.1) {
+                    return Err(SimError::NonFinite { step: st.step, time: st.time, particle: i, quantity });
+                }
+            }
+            return Err(SimError::NonFinite { step: st.step, time: st.time, particle: 0, quantity: "contact energy" });
+        }
+        let supplied = e.initial + e.energy_input;
+        if e.mechanical() > ENERGY_GROWTH_FACTOR * supplied && e.mechanical() > 0.0 {
+            let particle = (0..p.len())
+                .max_by(|&a, &b| {
+                    let ke = |i: usize| p.mass[i] * p.velocity[i].norm_squared() + p.inertia[i] * p.angular_velocity[i].norm_squared();
+                    ke(a).total_cmp(&ke(b))
+                })
+                .unwrap_or(0);
+            return Err(SimError::EnergyGrowth { step: st.step, time: st.time, particle, energy: e.mechanical(), supplied, factor: ENERGY_GROWTH_FACTOR, dt: st.dt });
+        }
+        Ok(())
+    }
+}
+
+fn validate(st: &SimState) -> Result<(), SimError> {
+    let bad = |s: String| Err(SimError::Invalid(s));
+    if !(st.dt.is_finite() && st.dt > 0.0) {
+        return bad(format!("time step dt = {} s must be positive and finite", st.dt));
+    }
+    if !(st.skin.is_finite() && st.skin >= 0.0) {
+        return bad(format!("skin = {} m must be non-negative and finite", st.skin));
+    }
+    let p = &st.particles;
+    let n = p.len();
+    let lens = [p.velocity.len(), p.orientation.len(), p.angular_velocity.len(), p.rotation.len(), p.radius.len(), p.mass.len(), p.inertia.len(), p.force.len(), p.torque.len(), p.material.len(), p.motion.len(), p.dissipated.len()];
+    if lens.iter().any(|&l| l != n) {
+        return bad(format!("particle arrays have different lengths: {n} positions, others {lens:?}"));
+    }
+    for i in 0..n {
+        if !(p.radius[i] > 0.0 && p.radius[i].is_finite()) {
+            return bad(format!("particle {i}: radius {} m must be positive", p.radius[i]));
+        }
+        if !(p.mass[i] > 0.0 && p.inertia[i] > 0.0 && p.mass[i].is_finite()) {
+            return bad(format!("particle {i}: mass {} kg must be positive", p.mass[i]));
+        }
+        if !(p.position[i].iter().chain(p.velocity[i].iter()).chain(p.angular_velocity[i].iter()).all(|c| c.is_finite())) {
+            return bad(format!("particle {i}: non-finite position or velocity"));
+        }
+        if p.material[i] as usize >= st.materials.len() {
+            return bad(format!("particle {i}: material index {} out of range", p.material[i]));
+        }
+    }
+    for w in &st.walls {
+        if w.material as usize >= st.materials.len() {
+            return bad(format!("wall '{}': material index {} out of range", w.name, w.material));
+        }
+    }
+    Ok(())
+}

@@ -1,0 +1,10 @@
+//! shearlab: a laboratory for shear banding in granular matter.
+//!
+//! - [`dem`]: the discrete-element core (no Bevy, egui or rerun).
+//! - [`scene`]: scene files (RON, `version: 1`) and their conversion into a simulation.
+//! - [`output`]: run outputs (summary, time series, traces, contact curves), written atomically.
+//! - [`runner`]: the headless Bevy app that steps the core as ECS systems.
+//! - [`chart`]: PNG line charts.
+//! - [`bench`]: the throughput benchmark.
+
+pub mod dem;
