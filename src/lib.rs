@@ -7,4 +7,5 @@
 //! - [`chart`]: PNG line charts.
 //! - [`bench`]: the throughput benchmark.
 
+pub mod chart;
 pub mod dem;

@@ -63,10 +63,15 @@ pub struct ContactKinematics {
     pub r_star: f64,
     /// Effective mass m*, kg (wall: m_i).
     pub m_star: f64,
-    /// Velocity of i's contact point relative to the partner's, v_c, m/s.
+    /// Velocity of i's contact point relative to the partner's over the step (half-step
+    /// velocities), v_c, m/s: drives the spring increments.
     pub v_c: Vector3<f64>,
-    /// Relative angular velocity ω_i − ω_j, rad/s.
+    /// The same, predicted at the end of the step, m/s: drives the dashpots and δ̇.
+    pub v_c_end: Vector3<f64>,
+    /// Relative angular velocity ω_i − ω_j over the step, rad/s.
     pub omega_rel: Vector3<f64>,
+    /// The same, predicted at the end of the step, rad/s.
+    pub omega_rel_end: Vector3<f64>,
 }
 
 /// What one contact contributes, seen from i.
@@ -80,10 +85,10 @@ pub struct ContactResponse {
     pub moment: Vector3<f64>,
     /// Elastic energy stored (normal, tangential and rolling springs), J.
     pub energy: f64,
-    /// Frictional power: sliding plus plastic rolling, W.
-    pub friction_power: f64,
-    /// Viscous power of the normal, tangential and rolling dashpots, W.
-    pub damping_power: f64,
+    /// Frictional dissipation in this step: sliding plus plastic rolling, J.
+    pub friction: f64,
+    /// Viscous dissipation of the normal, tangential and rolling dashpots in this step, J.
+    pub damping: f64,
 }
 
 /// Applies the normal, tangential and rolling laws to one touching contact and advances its
@@ -91,10 +96,11 @@ pub struct ContactResponse {
 #[inline]
 pub fn evaluate(p: &PairParams, k: &ContactKinematics, st: &mut ContactState, dt: f64) -> ContactResponse {
     let n = k.n;
-    let vn = k.v_c.dot(&n);
     // δ̇ = (v_i − v_j)·n: the rotational terms of v_c are perpendicular to n.
-    let normal = laws::normal_force(&p.normal, k.delta, vn, k.r_star, k.m_star);
-    let v_t = k.v_c - n * vn;
+    let vn_end = k.v_c_end.dot(&n);
+    let normal = laws::normal_force(&p.normal, k.delta, vn_end, k.r_star, k.m_star);
+    let v_t = k.v_c - n * k.v_c.dot(&n);
+    let v_t_end = k.v_c_end - n * vn_end;
     let k_t = match p.tangential {
         PairTangential::Constant(kt) => kt,
         PairTangential::Mindlin { g_star } => 8.0 * g_star * (k.r_star * k.delta).sqrt(),
@@ -103,18 +109,20 @@ pub fn evaluate(p: &PairParams, k: &ContactKinematics, st: &mut ContactState, dt
         &mut st.tangential_spring,
         &n,
         &v_t,
+        &v_t_end,
         dt,
         k_t,
         p.tangential_damping,
         p.static_friction,
         p.dynamic_friction,
         normal.force,
+        st.sliding,
     );
     let mut damping_power = normal.dissipation;
     if !tan.sliding {
-        damping_power += p.tangential_damping * v_t.norm_squared();
+        damping_power += p.tangential_damping * v_t_end.norm_squared();
     }
-    let mut friction_power = tan.dissipation;
+    let mut friction = tan.dissipation;
     let mut energy = normal.energy + tan.energy;
     let mut moment = Vector3::zeros();
     st.rolling_plastic = false;
@@ -123,13 +131,14 @@ pub fn evaluate(p: &PairParams, k: &ContactKinematics, st: &mut ContactState, dt
         let rp = RollingParams::new(p.rolling_shape, 2.0 * k.r_star, p.rolling_stiffness, d_n, normal.force, p.rolling_limit);
         let w = k.omega_rel * dt;
         let dphi_r = w - n * n.dot(&w); // (4.9): twisting is not resisted
-        let roll = laws::rolling_moment(&mut st.rolling_spring, &n, &dphi_r, dt, &rp);
+        let rate_end = k.omega_rel_end - n * n.dot(&k.omega_rel_end);
+        let roll = laws::rolling_moment(&mut st.rolling_spring, &n, &dphi_r, &rate_end, dt, &rp);
         moment = roll.moment;
         st.rolling_plastic = roll.plastic;
-        friction_power += roll.dissipation;
+        friction += roll.dissipation;
         energy += roll.energy;
-        if !roll.plastic && dt > 0.0 {
-            damping_power += rp.damping * (dphi_r / dt).norm_squared();
+        if !roll.plastic {
+            damping_power += rp.damping * rate_end.norm_squared();
         }
     }
     st.touching = true;
@@ -137,5 +146,5 @@ pub fn evaluate(p: &PairParams, k: &ContactKinematics, st: &mut ContactState, dt
     st.normal_force = normal.force;
     st.tangential_force = tan.force;
     st.rolling_moment = moment;
-    ContactResponse { force: tan.force - n * normal.force, tangential: tan.force, moment, energy, friction_power, damping_power }
+    ContactResponse { force: tan.force - n * normal.force, tangential: tan.force, moment, energy, friction, damping: damping_power * dt }
 }

@@ -186,7 +186,7 @@ fn geometric_mean(a: f64, b: f64) -> f64 {
 }
 
 fn harmonic_mean(a: f64, b: f64) -> f64 {
-    2.0 * a * b / (a + b)
+    if a + b == 0.0 { 0.0 } else { 2.0 * a * b / (a + b) }
 }
 
 /// Stiffness of a pair when one side may be rigid: harmonic mean, or the compliant side's value.

@@ -5,9 +5,12 @@
 //!    (renormalised), ϕ̄ += Δt ω; prescribed velocities replace the kick; walls translate.
 //! 2. **neighbours**: rebuild the Verlet lists when the skin criterion says so
 //!    ([`crate::dem::neighbor`]), carrying every contact history over.
-//! 3. **forces**: body forces, then grain pairs in list order, then grain–wall contacts, with
-//!    the half-step velocities (the laws of [`crate::dem::laws`] through
-//!    [`crate::dem::contact::evaluate`]).
+//! 3. **forces**: body forces, then grain pairs in list order, then grain–wall contacts (the
+//!    laws of [`crate::dem::laws`] through [`crate::dem::contact::evaluate`]). Spring
+//!    increments use the half-step velocities (midpoint rule); dashpots use the velocities
+//!    predicted at the end of the step, v* = v_{n+½} + Δt/2 · f_n/m. Both are second-order
+//!    accurate; plain velocity Verlet feeds v_{n+½} to the dashpot, which lags by Δt/2 and
+//!    makes restitution first-order in Δt.
 //! 4. **kick**: v += Δt/2 · f/m; kinetic energy and external power.
 //! 5. **guard**: a non-finite value, or mechanical energy growing past
 //!    [`ENERGY_GROWTH_FACTOR`] × all energy ever supplied, stops the run with an error naming
@@ -34,11 +37,15 @@ use super::walls::{Wall, WallColliders};
 pub const PAIR_CHUNK: usize = 1024;
 /// Particles per task in the integration loops, and per partial sum.
 pub const PARTICLE_CHUNK: usize = 1024;
-/// The guard's threshold: mechanical energy (kinetic + elastic) may not exceed this multiple
-/// of all the energy the run was ever given (its initial mechanical energy plus the positive
-/// external work). A stable Verlet step near its limit (0.95 Δt_c) shows up to ~10× the
-/// true kinetic energy at full steps (its shadow energy is ½mv²(1−(ωΔt/2)²) + ½kx²); an
-/// unstable one grows by ~1.9× per step and passes 20× within a few dozen steps.
+/// The guard's threshold on the energy balance. The residual
+/// R = (kinetic + elastic − gravity work + dissipated) − (initial + external work)
+/// is zero in exact arithmetic; it may not exceed this multiple of the energy the run was
+/// given (initial mechanical energy, positive work of walls and drives, and the largest
+/// potential energy gravity has released). A stable Verlet step near its limit (0.95 Δt_c)
+/// shows up to ~10× the true kinetic energy at full steps (its shadow energy is
+/// ½mv²(1−(ωΔt/2)²) + ½kx²); an unstable one grows by ~1.9× per step and passes 20× within a
+/// few dozen steps. Gravity's work is not counted as supply where it is given back (a grain
+/// bouncing ever higher would otherwise hide its own growth).
 pub const ENERGY_GROWTH_FACTOR: f64 = 20.0;
 
 /// The energy account of a run, J.
@@ -52,10 +59,14 @@ pub struct EnergyLedger {
     pub friction: f64,
     /// Cumulative viscous dissipation (normal, tangential and rolling dashpots).
     pub damping: f64,
-    /// Cumulative work done on the grains from outside (walls, drives, gravity), signed.
+    /// Cumulative work done on the grains by walls and velocity drives, signed.
     pub external_work: f64,
-    /// Cumulative positive external work: the energy ever supplied.
+    /// Cumulative positive work of walls and drives: the energy they ever supplied.
     pub energy_input: f64,
+    /// Cumulative work of gravity, signed (minus the change of potential energy).
+    pub gravity_work: f64,
+    /// Largest `gravity_work` so far: the potential energy gravity has released.
+    pub gravity_released: f64,
     /// Mechanical energy at the start of the run.
     pub initial: f64,
 }
@@ -69,6 +80,17 @@ impl EnergyLedger {
     /// Total dissipated energy (friction and damping), J.
     pub fn dissipated(&self) -> f64 {
         self.friction + self.damping
+    }
+
+    /// Energy-balance residual R (see [`ENERGY_GROWTH_FACTOR`]), J: the energy the
+    /// integration created (positive) or lost (negative) beyond the laws' own dissipation.
+    pub fn balance_residual(&self) -> f64 {
+        self.mechanical() - self.gravity_work + self.dissipated() - self.initial - self.external_work
+    }
+
+    /// The energy the run was given, J: the scale the guard compares the residual with.
+    pub fn supplied(&self) -> f64 {
+        self.initial + self.energy_input + self.gravity_released
     }
 }
 
@@ -145,7 +167,7 @@ pub enum SimError {
     #[error("non-finite {quantity} of particle {particle} at step {step} (t = {time:e} s): the integration diverged")]
     NonFinite { step: u64, time: f64, particle: usize, quantity: &'static str },
     #[error(
-        "energy grows without a source at step {step} (t = {time:e} s): mechanical energy {energy:e} J > {factor}× the {supplied:e} J ever supplied; fastest particle {particle}. The time step {dt:e} s is probably above the stable limit"
+        "energy grows without a source at step {step} (t = {time:e} s): the integration created {energy:e} J, more than {factor}× the {supplied:e} J the run was given; fastest particle {particle}. The time step {dt:e} s is probably above the stable limit"
     )]
     EnergyGrowth { step: u64, time: f64, particle: usize, energy: f64, supplied: f64, factor: f64, dt: f64 },
 }
@@ -193,6 +215,9 @@ struct Workspace {
     ref_wall: Vec<Vector3<f64>>,
     max_displacement: f64,
     max_growth: f64,
+    /// Velocities predicted at the end of the step (for the dashpots).
+    v_end: Vec<Vector3<f64>>,
+    w_end: Vec<Vector3<f64>>,
     pool: Option<rayon::ThreadPool>,
     pair_out: Vec<PairOut>,
     /// CSR of pair slots per particle: entry = slot << 1 | (particle is j).
@@ -207,6 +232,8 @@ struct View<'a> {
     x: &'a [Vector3<f64>],
     v: &'a [Vector3<f64>],
     w: &'a [Vector3<f64>],
+    v_end: &'a [Vector3<f64>],
+    w_end: &'a [Vector3<f64>],
     r: &'a [f64],
     m: &'a [f64],
     mat: &'a [u16],
@@ -241,7 +268,9 @@ fn eval_pair(view: View, table: &PairTable, c: &mut PairContact, dt: f64) -> Opt
         m_star: mi * mj / (mi + mj),
         // (4.6) in kinematically exact form: v_c = v_i − v_j + (b_i ω_i + b_j ω_j) × n.
         v_c: view.v[i] - view.v[j] + (view.w[i] * bi + view.w[j] * bj).cross(&n),
+        v_c_end: view.v_end[i] - view.v_end[j] + (view.w_end[i] * bi + view.w_end[j] * bj).cross(&n),
         omega_rel: view.w[i] - view.w[j],
+        omega_rel_end: view.w_end[i] - view.w_end[j],
     };
     let p = table.get(view.mat[i], view.mat[j]);
     let resp = evaluate(p, &k, &mut c.state, dt);
@@ -251,9 +280,9 @@ fn eval_pair(view: View, table: &PairTable, c: &mut PairContact, dt: f64) -> Opt
         force_i: resp.force,
         torque_i: arm * bi + resp.moment,
         torque_j: arm * bj - resp.moment,
-        friction: resp.friction_power * dt,
+        friction: resp.friction,
     };
-    Some((out, ContactSums { elastic: resp.energy, friction: resp.friction_power * dt, damping: resp.damping_power * dt }))
+    Some((out, ContactSums { elastic: resp.energy, friction: resp.friction, damping: resp.damping }))
 }
 
 /// The kick–drift half of velocity Verlet over one chunk of particles. Returns the largest
@@ -266,6 +295,7 @@ fn kick_drift_chunk(
     q: &mut [UnitQuaternion<f64>],
     w: &mut [Vector3<f64>],
     phi: &mut [Vector3<f64>],
+    (v_end, w_end): (&mut [Vector3<f64>], &mut [Vector3<f64>]),
     f: &[Vector3<f64>],
     t: &[Vector3<f64>],
     m: &[f64],
@@ -279,13 +309,19 @@ fn kick_drift_chunk(
     let mut max_d2 = 0.0f64;
     let mut max_growth = 0.0f64;
     for a in 0..x.len() {
-        v[a] = match motion[a].velocity {
-            Some(vp) => vp,
-            None => v[a] + f[a] * (half / m[a]),
+        (v[a], v_end[a]) = match motion[a].velocity {
+            Some(vp) => (vp, vp),
+            None => {
+                let kick = f[a] * (half / m[a]);
+                (v[a] + kick, v[a] + kick * 2.0)
+            }
         };
-        w[a] = match motion[a].angular_velocity {
-            Some(wp) => wp,
-            None => w[a] + t[a] * (half / inertia[a]),
+        (w[a], w_end[a]) = match motion[a].angular_velocity {
+            Some(wp) => (wp, wp),
+            None => {
+                let kick = t[a] * (half / inertia[a]);
+                (w[a] + kick, w[a] + kick * 2.0)
+            }
         };
         x[a] += v[a] * dt;
         let rot = w[a] * dt;
@@ -299,9 +335,9 @@ fn kick_drift_chunk(
     (max_d2.sqrt(), max_growth)
 }
 
-/// The closing kick over one chunk: returns (kinetic energy, external power) where the
-/// power is that of gravity on free particles and of the drives on prescribed ones, computed
-/// with the half-step velocities the forces were evaluated with.
+/// The closing kick over one chunk: returns (kinetic energy, drive power, gravity power),
+/// the powers computed with the half-step velocities the forces were evaluated with (so
+/// gravity's work is exactly m g·Δx).
 #[allow(clippy::too_many_arguments)]
 fn kick_chunk(
     dt: f64,
@@ -313,27 +349,25 @@ fn kick_chunk(
     m: &[f64],
     inertia: &[f64],
     motion: &[Motion],
-) -> (f64, f64) {
+) -> [f64; 3] {
     let half = 0.5 * dt;
     let mut ke = 0.0;
-    let mut power = 0.0;
+    let mut drive = 0.0;
+    let mut grav = 0.0;
     for a in 0..v.len() {
-        let body = gravity * m[a];
+        grav += m[a] * gravity.dot(&v[a]);
         match motion[a].velocity {
-            // The drive cancels the contact force: it puts in −f_contact·v.
-            Some(vp) => power -= (f[a] - body).dot(&vp),
-            None => {
-                power += body.dot(&v[a]);
-                v[a] += f[a] * (half / m[a]);
-            }
+            // The drive cancels the total force f (contacts and gravity): it puts in −f·v.
+            Some(vp) => drive -= f[a].dot(&vp),
+            None => v[a] += f[a] * (half / m[a]),
         }
         match motion[a].angular_velocity {
-            Some(wp) => power -= t[a].dot(&wp),
+            Some(wp) => drive -= t[a].dot(&wp),
             None => w[a] += t[a] * (half / inertia[a]),
         }
         ke += 0.5 * (m[a] * v[a].norm_squared() + inertia[a] * w[a].norm_squared());
     }
-    (ke, power)
+    [ke, drive, grav]
 }
 
 /// A running simulation: the state and the workspace that steps it.
@@ -378,6 +412,8 @@ impl Simulation {
                 ref_wall: vec![],
                 max_displacement: 0.0,
                 max_growth: 0.0,
+                v_end: vec![],
+                w_end: vec![],
                 pool,
                 pair_out: vec![],
                 adjacency_start: vec![],
@@ -386,12 +422,12 @@ impl Simulation {
             },
         };
         sim.rebuild_neighbours();
+        sim.ws.v_end.clone_from(&sim.state.particles.velocity);
+        sim.ws.w_end.clone_from(&sim.state.particles.angular_velocity);
         if sim.state.step == 0 {
             // Forces at t = 0 without advancing any history (a resumed state has its own).
-            let p_walls = sim.compute_forces(0.0);
-            let _ = p_walls;
-            let (ke, _) = sim.kinetic_and_power(0.0);
-            sim.state.energy.kinetic = ke;
+            sim.compute_forces(0.0);
+            sim.state.energy.kinetic = sim.kinetic_and_power(0.0)[0];
             sim.state.energy.initial = sim.state.energy.mechanical();
         }
         Ok(sim)
@@ -428,12 +464,14 @@ impl Simulation {
             self.rebuild_neighbours();
         }
         let wall_power = self.compute_forces(dt);
-        let (ke, power) = self.kinetic_and_power(dt);
+        let [ke, drive_power, gravity_power] = self.kinetic_and_power(dt);
         let e = &mut self.state.energy;
         e.kinetic = ke;
-        let p = power + wall_power;
+        let p = drive_power + wall_power;
         e.external_work += p * dt;
         e.energy_input += p.max(0.0) * dt;
+        e.gravity_work += gravity_power * dt;
+        e.gravity_released = e.gravity_released.max(e.gravity_work);
         self.state.time += dt;
         self.state.step += 1;
         self.guard()
@@ -453,7 +491,21 @@ impl Simulation {
         let Particles { position, velocity, orientation, angular_velocity, rotation, radius, mass, inertia, force, torque, motion, .. } = p;
         let (disp, growth) = match &ws.pool {
             None => kick_drift_chunk(
-                dt, position, velocity, orientation, angular_velocity, rotation, force, torque, mass, inertia, motion, radius, &ws.ref_position, &ws.ref_radius,
+                dt,
+                position,
+                velocity,
+                orientation,
+                angular_velocity,
+                rotation,
+                (&mut ws.v_end, &mut ws.w_end),
+                force,
+                torque,
+                mass,
+                inertia,
+                motion,
+                radius,
+                &ws.ref_position,
+                &ws.ref_radius,
             ),
             Some(pool) => pool.install(|| {
                 let c = PARTICLE_CHUNK;
@@ -463,16 +515,16 @@ impl Simulation {
                     orientation.par_chunks_mut(c),
                     angular_velocity.par_chunks_mut(c),
                     rotation.par_chunks_mut(c),
+                    (ws.v_end.par_chunks_mut(c), ws.w_end.par_chunks_mut(c)),
                     force.par_chunks(c),
                     torque.par_chunks(c),
                     mass.par_chunks(c),
                     inertia.par_chunks(c),
                     motion.par_chunks(c),
-                    radius.par_chunks(c),
-                    (ws.ref_position.par_chunks(c), ws.ref_radius.par_chunks(c)),
+                    (radius.par_chunks(c), ws.ref_position.par_chunks(c), ws.ref_radius.par_chunks(c)),
                 )
                     .into_par_iter()
-                    .map(|(x, v, q, w, phi, f, t, m, i, mo, r, (xr, rr))| kick_drift_chunk(dt, x, v, q, w, phi, f, t, m, i, mo, r, xr, rr))
+                    .map(|(x, v, q, w, phi, (ve, we), f, t, m, i, mo, (r, xr, rr))| kick_drift_chunk(dt, x, v, q, w, phi, (ve, we), f, t, m, i, mo, r, xr, rr))
                     .reduce(|| (0.0, 0.0), |a, b| (a.0.max(b.0), a.1.max(b.1)))
             }),
         };
@@ -485,12 +537,12 @@ impl Simulation {
         ws.colliders.sync(&self.state.walls);
     }
 
-    fn kinetic_and_power(&mut self, dt: f64) -> (f64, f64) {
+    fn kinetic_and_power(&mut self, dt: f64) -> [f64; 3] {
         let g = self.state.gravity;
         let p = &mut self.state.particles;
         let Particles { velocity, angular_velocity, mass, inertia, force, torque, motion, .. } = p;
         let c = PARTICLE_CHUNK;
-        let parts: Vec<(f64, f64)> = match &self.ws.pool {
+        let parts: Vec<[f64; 3]> = match &self.ws.pool {
             None => velocity
                 .chunks_mut(c)
                 .zip(angular_velocity.chunks_mut(c))
@@ -505,7 +557,7 @@ impl Simulation {
                     .collect()
             }),
         };
-        parts.iter().fold((0.0, 0.0), |a, b| (a.0 + b.0, a.1 + b.1))
+        parts.iter().fold([0.0; 3], |a, b| [a[0] + b[0], a[1] + b[1], a[2] + b[2]])
     }
 
     /// Rebuilds the grain-pair and grain–wall candidate lists, carrying histories over.
@@ -587,7 +639,7 @@ impl Simulation {
         let ws = &mut self.ws;
         let g = st.gravity;
         let Particles { position, velocity, angular_velocity, radius, mass, material, force, torque, dissipated, .. } = &mut st.particles;
-        let view = View { x: position, v: velocity, w: angular_velocity, r: radius, m: mass, mat: material };
+        let view = View { x: position, v: velocity, w: angular_velocity, v_end: &ws.v_end, w_end: &ws.w_end, r: radius, m: mass, mat: material };
         let table = &ws.table;
         let mut sums = ContactSums::default();
         match &ws.pool {
@@ -688,15 +740,17 @@ impl Simulation {
                 r_star: radius[a],
                 m_star: mass[a],
                 v_c: velocity[a] - wall.velocity + (angular_velocity[a] * b).cross(&n),
+                v_c_end: ws.v_end[a] - wall.velocity + (ws.w_end[a] * b).cross(&n),
                 omega_rel: angular_velocity[a],
+                omega_rel_end: ws.w_end[a],
             };
             let resp = evaluate(table.get(material[a], wall.material), &kin, &mut c.state, dt);
             force[a] += resp.force;
             torque[a] += n.cross(&resp.tangential) * b + resp.moment;
-            dissipated[a] += resp.friction_power * dt;
+            dissipated[a] += resp.friction;
             wall.force -= resp.force;
             wall_power += resp.force.dot(&wall.velocity);
-            local.add(&ContactSums { elastic: resp.energy, friction: resp.friction_power * dt, damping: resp.damping_power * dt });
+            local.add(&ContactSums { elastic: resp.energy, friction: resp.friction, damping: resp.damping });
         }
         sums.add(&local);
         let e = &mut st.energy;
@@ -711,28 +765,26 @@ impl Simulation {
         let e = &st.energy;
         let p = &st.particles;
         if !(e.kinetic.is_finite() && e.elastic.is_finite()) {
-            for i in 0..p.len() {
-                let checks: [(&'static str, bool); 4] = [
-                    ("position", p.position[i].iter().all(|c| c.is_finite())),
-                    ("velocity", p.velocity[i].iter().all(|c| c.is_finite())),
-                    ("angular velocity", p.angular_velocity[i].iter().all(|c| c.is_finite())),
-                    ("force", p.force[i].iter().all(|c| c.is_finite())),
-                ];
-                if let Some((quantity, _)) = checks.iter().find(|c| !c.1) {
-                    return Err(SimError::NonFinite { step: st.step, time: st.time, particle: i, quantity });
+            // The state first (where a NaN starts), then the forces it spread to.
+            let finite = |v: &Vector3<f64>| v.iter().all(|c| c.is_finite());
+            let fields: [(&'static str, &Vec<Vector3<f64>>); 5] =
+                [("position", &p.position), ("velocity", &p.velocity), ("angular velocity", &p.angular_velocity), ("force", &p.force), ("torque", &p.torque)];
+            for (quantity, values) in fields {
+                if let Some(particle) = values.iter().position(|v| !finite(v)) {
+                    return Err(SimError::NonFinite { step: st.step, time: st.time, particle, quantity });
                 }
             }
             return Err(SimError::NonFinite { step: st.step, time: st.time, particle: 0, quantity: "contact energy" });
         }
-        let supplied = e.initial + e.energy_input;
-        if e.mechanical() > ENERGY_GROWTH_FACTOR * supplied && e.mechanical() > 0.0 {
+        let supplied = e.supplied();
+        if e.balance_residual() > ENERGY_GROWTH_FACTOR * supplied {
             let particle = (0..p.len())
                 .max_by(|&a, &b| {
                     let ke = |i: usize| p.mass[i] * p.velocity[i].norm_squared() + p.inertia[i] * p.angular_velocity[i].norm_squared();
                     ke(a).total_cmp(&ke(b))
                 })
                 .unwrap_or(0);
-            return Err(SimError::EnergyGrowth { step: st.step, time: st.time, particle, energy: e.mechanical(), supplied, factor: ENERGY_GROWTH_FACTOR, dt: st.dt });
+            return Err(SimError::EnergyGrowth { step: st.step, time: st.time, particle, energy: e.balance_residual(), supplied, factor: ENERGY_GROWTH_FACTOR, dt: st.dt });
         }
         Ok(())
     }

@@ -124,7 +124,9 @@ pub fn critical_time_step(state: &SimState, table: &PairTable) -> CriticalStep {
                 let zeta = d / (2.0 * (m_star * k).sqrt());
                 out.springs.push(StepLimit { dt: damped_limit(omega, zeta), mode: format!("normal spring {what} ({}, ζ = {zeta:.3})", mat.name) });
             }
-            if let PairTangential::Constant(kt) = pp.tangential {
+            if let PairTangential::Constant(kt) = pp.tangential
+                && kt > 0.0
+            {
                 let w2 = if wall { 3.5 * kt / m } else { 7.0 * kt / m };
                 let zeta = pp.tangential_damping / (2.0 * (m_star * kt).sqrt());
                 out.springs.push(StepLimit { dt: damped_limit(w2.sqrt(), zeta), mode: format!("tangential spring {what} ({})", mat.name) });
@@ -137,6 +139,8 @@ pub fn critical_time_step(state: &SimState, table: &PairTable) -> CriticalStep {
             }
         }
     }
+    // A frictionless law has no tangential oscillator: keep only real limits.
+    out.springs.retain(|l| l.dt.is_finite() && l.dt > 0.0);
     out.springs.sort_by(|a, b| a.dt.total_cmp(&b.dt));
     out
 }

@@ -11,7 +11,8 @@ pub struct RollingResponse {
     pub moment: Vector3<f64>,
     /// Whether the moment was capped at ζ|m̄| this step.
     pub plastic: bool,
-    /// Power dissipated by plastic rolling |m·ω_r|, W.
+    /// Energy dissipated by plastic rolling in this step, J: −m·Δϕ_r minus the rise of the
+    /// stored spring energy (zero while elastic).
     pub dissipation: f64,
     /// Energy stored in the rolling spring ½ K_ϕ |ϕ_r|², J.
     pub energy: f64,
@@ -42,15 +43,17 @@ impl RollingParams {
 }
 
 /// Advances the rolling spring `spring` (ϕ_r, rad) of a contact with unit normal `n` by the
-/// rolling increment `dphi_r` = Δϕ − (Δϕ·n)n (4.9) over `dt` (s), and returns the moment on i:
-/// m = −K_ϕ ϕ_r − D_ϕ ϕ̇_r while |m| ≤ ζ|m̄|; else m = −ζ|m̄| ϕ_r/|ϕ_r| with ϕ_r reset so that
-/// K_ϕ|ϕ_r| = ζ|m̄| (4.24). `dt = 0` evaluates without advancing the history.
+/// rolling increment `dphi_r` = Δϕ − (Δϕ·n)n (4.9) over the step, and returns the moment on
+/// i: m = −K_ϕ ϕ_r − D_ϕ ϕ̇_r, with ϕ̇_r = `rate_end` the rolling rate predicted at the end of
+/// the step (rad/s), while |m| ≤ ζ|m̄|; else m = −ζ|m̄| ϕ_r/|ϕ_r| with ϕ_r reset so that
+/// K_ϕ|ϕ_r| = ζ|m̄| (4.24). A zero increment evaluates without advancing the history.
 #[inline]
-pub fn rolling_moment(spring: &mut Vector3<f64>, n: &Vector3<f64>, dphi_r: &Vector3<f64>, dt: f64, p: &RollingParams) -> RollingResponse {
+pub fn rolling_moment(spring: &mut Vector3<f64>, n: &Vector3<f64>, dphi_r: &Vector3<f64>, rate_end: &Vector3<f64>, dt: f64, p: &RollingParams) -> RollingResponse {
+    let _ = dt;
     rotate_into_tangent_plane(spring, n);
+    let stored_before = 0.5 * p.stiffness * spring.norm_squared();
     *spring += dphi_r;
-    let rate = if dt > 0.0 { dphi_r / dt } else { Vector3::zeros() };
-    let trial = -*spring * p.stiffness - rate * p.damping;
+    let trial = -*spring * p.stiffness - rate_end * p.damping;
     if trial.norm_squared() <= p.limit * p.limit {
         return RollingResponse { moment: trial, plastic: false, dissipation: 0.0, energy: 0.5 * p.stiffness * spring.norm_squared() };
     }
@@ -58,7 +61,8 @@ pub fn rolling_moment(spring: &mut Vector3<f64>, n: &Vector3<f64>, dphi_r: &Vect
     let dir = if s_len > 0.0 { *spring / s_len } else { Vector3::zeros() };
     let moment = -dir * p.limit;
     *spring = if p.stiffness > 0.0 { dir * (p.limit / p.stiffness) } else { Vector3::zeros() };
-    RollingResponse { moment, plastic: true, dissipation: moment.dot(&rate).abs(), energy: 0.5 * p.stiffness * spring.norm_squared() }
+    let energy = 0.5 * p.stiffness * spring.norm_squared();
+    RollingResponse { moment, plastic: true, dissipation: -moment.dot(dphi_r) - (energy - stored_before), energy }
 }
 
 #[cfg(test)]
@@ -80,10 +84,10 @@ mod tests {
         let n = Vector3::new(1.0, 0.0, 0.0);
         let mut s = Vector3::zeros();
         let d = Vector3::new(0.0, 4e-4, 0.0);
-        let r1 = rolling_moment(&mut s, &n, &d, 1e-3, &p);
+        let r1 = rolling_moment(&mut s, &n, &d, &Vector3::zeros(), 1e-3, &p);
         assert!(!r1.plastic && (r1.moment.y + 4e-4).abs() < 1e-15);
-        rolling_moment(&mut s, &n, &d, 1e-3, &p);
-        let r3 = rolling_moment(&mut s, &n, &d, 1e-3, &p);
+        rolling_moment(&mut s, &n, &d, &Vector3::zeros(), 1e-3, &p);
+        let r3 = rolling_moment(&mut s, &n, &d, &Vector3::zeros(), 1e-3, &p);
         assert!(r3.plastic && (r3.moment.y + 1e-3).abs() < 1e-15);
         assert!((s.y - 1e-3).abs() < 1e-15);
     }

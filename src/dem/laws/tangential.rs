@@ -11,15 +11,22 @@ pub struct TangentialResponse {
     pub force: Vector3<f64>,
     /// Whether the contact slid this step.
     pub sliding: bool,
-    /// Power dissipated by sliding |f_t·v_t|, W (zero while sticking).
+    /// Energy dissipated by friction in this step, J: the work the relative motion did
+    /// against the friction force, −f_t·v_t Δt, minus the rise of the stored spring energy.
+    /// Zero while sticking; |f_t·v_t| Δt in steady sliding (MODEL.md §4); at the onset of
+    /// sliding it also books the spring energy the reset to μ_d f_n/K_t releases, so the
+    /// energy balance of a run closes.
     pub dissipation: f64,
     /// Energy stored in the spring ½ K_t |u_t|², J.
     pub energy: f64,
 }
 
 /// Advances the spring `spring` (u_t, m) of a contact with unit normal `n` by one step
-/// `dt` (s) with the tangential velocity `v_t` (m/s) of i's contact point relative to j's,
-/// and returns the force on i.
+/// `dt` (s) with the tangential velocity `v_t` (m/s) of i's contact point relative to j's
+/// over the step (the half-step velocity: the midpoint rule makes the displacement increment
+/// second-order accurate), and returns the force on i. The dashpot acts on `v_t_end`, the
+/// velocity predicted at the end of the step (also second order; the half-step velocity
+/// would lag by Δt/2 and make the damping first order).
 ///
 /// 1. rotate u_t into the current tangent plane, keeping its length;
 /// 2. u_t += v_t Δt;
@@ -28,6 +35,12 @@ pub struct TangentialResponse {
 ///    (u_t/|u_t| if |v_t| vanishes), and u_t = −f_t/K_t so the spring holds no more than the
 ///    sliding force and cannot release energy it never stored.
 ///
+/// A contact that slid in the previous step (`was_sliding`) keeps sliding while the trial
+/// force exceeds μ_d f_n: the static limit μ_s f_n applies to a sticking contact only. Read
+/// literally, step 4 would re-stick a steadily driven contact right after every slip (its
+/// reset spring plus one increment is below μ_s f_n) and make it stick-slip between μ_d f_n
+/// and μ_s f_n every few steps, a sawtooth that Fig 4.5 (μ_d = 0.8 μ_s) does not show.
+///
 /// `dt = 0` evaluates the force without advancing the history (used for the initial force).
 #[allow(clippy::too_many_arguments)]
 #[inline]
@@ -35,17 +48,20 @@ pub fn tangential_force(
     spring: &mut Vector3<f64>,
     n: &Vector3<f64>,
     v_t: &Vector3<f64>,
+    v_t_end: &Vector3<f64>,
     dt: f64,
     k_t: f64,
     d_t: f64,
     mu_s: f64,
     mu_d: f64,
     f_n: f64,
+    was_sliding: bool,
 ) -> TangentialResponse {
     rotate_into_tangent_plane(spring, n);
+    let stored_before = 0.5 * k_t * spring.norm_squared();
     *spring += v_t * dt;
-    let trial = -*spring * k_t - v_t * d_t;
-    let limit = mu_s * f_n;
+    let trial = -*spring * k_t - v_t_end * d_t;
+    let limit = if was_sliding { mu_d } else { mu_s } * f_n;
     if trial.norm_squared() <= limit * limit {
         return TangentialResponse { force: trial, sliding: false, dissipation: 0.0, energy: 0.5 * k_t * spring.norm_squared() };
     }
@@ -60,12 +76,8 @@ pub fn tangential_force(
     };
     let force = -dir * (mu_d * f_n);
     *spring = if k_t > 0.0 { -force / k_t } else { Vector3::zeros() };
-    TangentialResponse {
-        force,
-        sliding: true,
-        dissipation: force.dot(v_t).abs(),
-        energy: 0.5 * k_t * spring.norm_squared(),
-    }
+    let energy = 0.5 * k_t * spring.norm_squared();
+    TangentialResponse { force, sliding: true, dissipation: -force.dot(v_t) * dt - (energy - stored_before), energy }
 }
 
 #[cfg(test)]
@@ -79,7 +91,7 @@ mod tests {
         let mut s = Vector3::zeros();
         let v = Vector3::new(1e-3, 0.0, 0.0);
         // One step of 1 ms: u = 1e-6 m, f = −500 N/mm · 1e-6 m = −0.5 N, limit 0.24·10 N.
-        let r = tangential_force(&mut s, &N, &v, 1e-3, 5e5, 0.0, 0.24, 0.166, 10.0);
+        let r = tangential_force(&mut s, &N, &v, &v, 1e-3, 5e5, 0.0, 0.24, 0.166, 10.0, false);
         assert!(!r.sliding);
         assert!((r.force.x + 0.5).abs() < 1e-12);
     }
@@ -88,11 +100,14 @@ mod tests {
     fn slides_at_dynamic_limit_and_caps_spring() {
         let mut s = Vector3::new(1e-5, 0.0, 0.0); // 5 N stored, limit 2.4 N
         let v = Vector3::new(1e-3, 0.0, 0.0);
-        let r = tangential_force(&mut s, &N, &v, 1e-6, 5e5, 0.0, 0.24, 0.166, 10.0);
+        let r = tangential_force(&mut s, &N, &v, &v, 1e-6, 5e5, 0.0, 0.24, 0.166, 10.0, false);
         assert!(r.sliding);
         assert!((r.force.x + 1.66).abs() < 1e-12);
         assert!((s.x - 1.66 / 5e5).abs() < 1e-18);
-        assert!((r.dissipation - 1.66e-3).abs() < 1e-15);
+        // Work against friction 1.66 N · 1e-9 m plus the spring energy released by the reset
+        // from 5 N (2.5e-5 J, before the increment) to 1.66 N (2.7556e-6 J).
+        let expected = 1.66e-9 + 0.5 * 5e5 * 1e-5f64.powi(2) - 0.5 * 1.66f64.powi(2) / 5e5;
+        assert!((r.dissipation - expected).abs() < 1e-18, "{}", r.dissipation);
     }
 
     #[test]

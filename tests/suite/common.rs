@@ -1,0 +1,120 @@
+//! Builders shared by the verification tests.
+
+use nalgebra::Vector3;
+use shearlab::dem::material::{HertzModulus, Material, NormalDamping, NormalLawKind, TangentialStiffness};
+use shearlab::dem::{Motion, SimState, Simulation, Wall, WallShape};
+
+/// An elastic frictionless Hertz material.
+pub fn hertz_material(name: &str, e: f64, nu: f64, rho: f64) -> Material {
+    Material {
+        name: name.into(),
+        density: rho,
+        youngs_modulus: e,
+        poisson_ratio: nu,
+        rigid: false,
+        normal_law: NormalLawKind::Hertz,
+        modulus: HertzModulus::Textbook,
+        linear_stiffness: None,
+        normal_damping: NormalDamping::None,
+        tangential_stiffness: TangentialStiffness::Constant(0.0),
+        tangential_damping: 0.0,
+        static_friction: 0.0,
+        dynamic_friction: 0.0,
+        rolling_shape: 0.0,
+        rolling_limit: 2.1,
+        rolling_damping: false,
+    }
+}
+
+/// A linear-spring material with stiffness `k` (N/m).
+pub fn linear_material(name: &str, k: f64, rho: f64) -> Material {
+    Material { normal_law: NormalLawKind::Linear, linear_stiffness: Some(k), ..hertz_material(name, 1e9, 0.3, rho) }
+}
+
+/// A rigid wall material.
+pub fn rigid() -> Material {
+    Material { rigid: true, ..hertz_material("wall", 1e9, 0.3, 0.0) }
+}
+
+/// A horizontal floor z = 0 with material index `material`.
+pub fn floor(material: u16) -> Wall {
+    Wall {
+        name: "floor".into(),
+        shape: WallShape::HalfSpace { normal: Vector3::z() },
+        position: Vector3::zeros(),
+        velocity: Vector3::zeros(),
+        material,
+        force: Vector3::zeros(),
+        displacement: Vector3::zeros(),
+    }
+}
+
+/// Two spheres of material 0 on the x axis, `gap` apart (negative: overlapping), moving at
+/// `v1`, `v2`.
+pub fn pair_state(materials: Vec<Material>, r1: f64, r2: f64, gap: f64, v1: Vector3<f64>, v2: Vector3<f64>, dt: f64) -> SimState {
+    let rho = materials[0].density;
+    let mut st = SimState::new(materials, dt, 0.1 * r1.min(r2), 1);
+    let a = st.particles.push(Vector3::new(-r1 - 0.5 * gap, 0.0, 0.0), r1, rho, 0);
+    let b = st.particles.push(Vector3::new(r2 + 0.5 * gap, 0.0, 0.0), r2, rho, 0);
+    st.particles.velocity[a] = v1;
+    st.particles.velocity[b] = v2;
+    st
+}
+
+/// What one impact looked like.
+#[derive(Debug, Default)]
+pub struct Impact {
+    pub duration: f64,
+    pub peak_force: f64,
+    pub peak_overlap: f64,
+    /// ∫ force dt over the contact (rectangle rule on step ends: exact to O(Δt²) because the
+    /// force vanishes at both ends), N·s.
+    pub impulse: f64,
+}
+
+/// Steps `sim` until the overlap given by `overlap(sim)` has been positive and returned to
+/// zero; the contact's start and end are interpolated linearly between steps, as Chung & Ooi
+/// measure t_c. `force(sim)` gives the normal force.
+pub fn record_impact(sim: &mut Simulation, overlap: impl Fn(&Simulation) -> f64, force: impl Fn(&Simulation) -> f64, max_steps: u64) -> Impact {
+    let mut out = Impact::default();
+    let (mut start, mut prev_t, mut prev_d) = (None, sim.state.time, overlap(sim));
+    for _ in 0..max_steps {
+        sim.step().expect("step");
+        let (t, d) = (sim.state.time, overlap(sim));
+        if start.is_none() && d > 0.0 && prev_d <= 0.0 {
+            start = Some(prev_t + (t - prev_t) * (-prev_d) / (d - prev_d));
+        }
+        if start.is_some() {
+            out.peak_overlap = out.peak_overlap.max(d);
+            let f = force(sim);
+            out.peak_force = out.peak_force.max(f);
+            out.impulse += f * (t - prev_t);
+            if d <= 0.0 && prev_d > 0.0 {
+                let end = prev_t + (t - prev_t) * prev_d / (prev_d - d);
+                out.duration = end - start.unwrap();
+                return out;
+            }
+        }
+        prev_t = t;
+        prev_d = d;
+    }
+    panic!("impact did not finish within {max_steps} steps");
+}
+
+/// Overlap of particles 0 and 1.
+pub fn pair_overlap(sim: &Simulation) -> f64 {
+    let p = &sim.state.particles;
+    p.radius[0] + p.radius[1] - (p.position[1] - p.position[0]).norm()
+}
+
+/// Normal force of the pair (0, 1), or 0.
+pub fn pair_force(sim: &Simulation) -> f64 {
+    sim.state.pair(0, 1).map_or(0.0, |c| c.state.normal_force)
+}
+
+/// Relative error.
+pub fn rel(a: f64, b: f64) -> f64 {
+    (a - b).abs() / b.abs()
+}
+
+pub const FIXED: Motion = Motion::FIXED;

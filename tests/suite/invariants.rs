@@ -1,0 +1,92 @@
+//! Physical invariants of the core: momentum conservation and translation invariance.
+
+use nalgebra::Vector3;
+use shearlab::dem::material::{NormalDamping, TangentialStiffness};
+use shearlab::dem::{SimState, Simulation};
+
+use crate::common::*;
+
+/// An oblique, spinning, frictional, damped impact with rolling resistance of two unequal
+/// grains: every force and torque path of a pair is active.
+fn frictional_pair(offset: Vector3<f64>, tangential: TangentialStiffness) -> SimState {
+    let mut m = hertz_material("sand", 1e8, 0.3, 2650.0);
+    m.linear_stiffness = Some(2e4);
+    m.normal_damping = NormalDamping::Restitution(0.5);
+    m.tangential_stiffness = tangential;
+    m.static_friction = 0.5;
+    m.dynamic_friction = 0.4;
+    m.rolling_shape = 0.5;
+    let mut st = SimState::new(vec![m], 2e-7, 1e-4, 1);
+    let a = st.particles.push(Vector3::new(-1.05e-3, -0.4e-3, 0.1e-3) + offset, 1e-3, 2650.0, 0);
+    let b = st.particles.push(Vector3::new(1.5e-3, 0.4e-3, 0.0) + offset, 1.5e-3, 2650.0, 0);
+    let p = &mut st.particles;
+    p.velocity[a] = Vector3::new(0.5, 0.3, -0.1);
+    p.velocity[b] = Vector3::new(-0.4, -0.1, 0.05);
+    p.angular_velocity[a] = Vector3::new(100.0, -300.0, 50.0);
+    p.angular_velocity[b] = Vector3::new(-20.0, 80.0, 200.0);
+    st
+}
+
+#[test]
+fn isolated_frictional_pair_conserves_momentum() {
+    let mut sim = Simulation::new(frictional_pair(Vector3::zeros(), TangentialStiffness::Mindlin), 1).unwrap();
+    let p0 = sim.state.particles.linear_momentum();
+    let l0 = sim.state.particles.angular_momentum();
+    let scale_p: f64 = (0..2).map(|i| sim.state.particles.mass[i] * sim.state.particles.velocity[i].norm()).sum();
+    let scale_l = |s: &Simulation| -> f64 {
+        let p = &s.state.particles;
+        (0..2).map(|i| p.position[i].norm() * p.mass[i] * p.velocity[i].norm() + p.inertia[i] * p.angular_velocity[i].norm()).sum()
+    };
+    let mut max_l_scale = scale_l(&sim);
+    let mut touched = 0;
+    for _ in 0..6000 {
+        sim.step().unwrap();
+        touched += sim.state.pair(0, 1).is_some_and(|c| c.state.touching) as usize;
+        max_l_scale = max_l_scale.max(scale_l(&sim));
+        // Round-off: each step adds O(ε) of the momentum scale per particle; 6000 steps stay
+        // below 1e-12 of it. A branch vector of r_i n instead of the common contact point
+        // would leak δ n × f_t Δt per step, ~1e-6 of the scale here.
+        let dp = (sim.state.particles.linear_momentum() - p0).norm();
+        let dl = (sim.state.particles.angular_momentum() - l0).norm();
+        assert!(dp <= 1e-12 * scale_p, "step {}: |Δp| = {dp:e}", sim.state.step);
+        assert!(dl <= 1e-12 * max_l_scale, "step {}: |ΔL| = {dl:e} (scale {max_l_scale:e})", sim.state.step);
+    }
+    assert!(touched > 50, "the grains touched for only {touched} steps");
+    assert!(sim.state.energy.friction > 0.0, "no sliding happened: the test did not exercise friction");
+}
+
+#[test]
+fn translating_the_scene_changes_nothing() {
+    let run = |offset: Vector3<f64>| {
+        let mut sim = Simulation::new(frictional_pair(offset, TangentialStiffness::Mindlin), 1).unwrap();
+        sim.run_steps(6000).unwrap();
+        sim.state
+    };
+    let a = run(Vector3::zeros());
+    let b = run(Vector3::new(0.3, -0.2, 0.1));
+    // Shifting by T = 0.3 m perturbs relative positions by ~ε|T| = 3e-17 m per step, ~1e-11 of
+    // the smallest length in the forces (overlaps of ~1e-5 m); over 6000 steps that stays
+    // far below 1e-7. Any physics tied to absolute coordinates would show at O(1).
+    let pa = &a.particles;
+    let pb = &b.particles;
+    for i in 0..2 {
+        let dv = (pa.velocity[i] - pb.velocity[i]).norm() / pa.velocity[i].norm();
+        let dw = (pa.angular_velocity[i] - pb.angular_velocity[i]).norm() / pa.angular_velocity[i].norm();
+        assert!(dv < 1e-7 && dw < 1e-7, "grain {i}: relative differences v {dv:e}, ω {dw:e}");
+    }
+    assert!((a.energy.friction - b.energy.friction).abs() <= 1e-7 * a.energy.friction);
+}
+
+#[test]
+fn energy_balance_closes_for_a_dissipative_impact() {
+    // Kinetic + elastic + dissipated (friction, dashpots) = initial: what the laws take out
+    // is booked. Tolerance: the powers are sampled once per step (~2 000 steps in contact),
+    // a first-order rule in the dashpot power: 1e-3 of the supplied energy.
+    // The constant K_t of the thesis (4.17) is used: with Mindlin's K_t ∝ √δ the stored
+    // spring energy ½K_t|u_t|² changes with δ at fixed u_t, energy no law books (2 % here).
+    let mut sim = Simulation::new(frictional_pair(Vector3::zeros(), TangentialStiffness::Constant(7e3)), 1).unwrap();
+    sim.run_steps(6000).unwrap();
+    let e = &sim.state.energy;
+    assert!(e.dissipated() > 0.1 * e.supplied(), "too little dissipation to test: {e:?}");
+    assert!(e.balance_residual().abs() < 1e-3 * e.supplied(), "residual {:e} J of {:e} J: {e:?}", e.balance_residual(), e.supplied());
+}

@@ -1,0 +1,12 @@
+//! The verification suite: one integration-test binary (each file in `tests/` would link its
+//! own copy of the whole dependency graph), one module per reference or invariant.
+//!
+//! Reference values come from `../shared/verification/cases.toml` (Chung & Ooi 2011 and
+//! closed-form contact mechanics); each test states the tolerance it uses and why.
+
+mod common;
+mod contact_laws;
+mod hertz;
+mod invariants;
+mod restitution;
+mod stability;
