@@ -7,5 +7,9 @@
 //! - [`chart`]: PNG line charts.
 //! - [`bench`]: the throughput benchmark.
 
+pub mod bench;
 pub mod chart;
 pub mod dem;
+pub mod output;
+pub mod runner;
+pub mod scene;

@@ -108,7 +108,7 @@ impl Material {
 }
 
 /// Errors found when materials are combined into pair laws.
-#[derive(Debug, Error, PartialEq)]
+#[derive(Debug, Clone, Error, PartialEq)]
 pub enum MaterialError {
     #[error("materials '{a}' and '{b}' use different {what}; a contact between them has no defined law")]
     Incompatible { a: String, b: String, what: &'static str },
@@ -317,42 +317,47 @@ pub fn mix(a: &Material, b: &Material) -> Result<PairParams, MaterialError> {
 }
 
 /// Symmetric table of mixed pair parameters, indexed by material indices.
-#[derive(Debug, Clone, Serialize, Deserialize)]
+///
+/// A pair of materials that cannot be mixed (different normal laws, two rigid bodies) is not
+/// an error until two such bodies come within reach: a scene may hold a Hertz pair and a
+/// linear pair side by side. The simulation checks every candidate pair when it lists it.
+#[derive(Debug, Clone)]
 pub struct PairTable {
     count: usize,
-    /// Row-major `count × count`; `None` where the pair has no law (two rigid materials).
-    entries: Vec<Option<PairParams>>,
+    /// Row-major `count × count`.
+    entries: Vec<Result<PairParams, MaterialError>>,
 }
 
 impl PairTable {
-    /// Mixes every pair of `materials`; errors on the first incompatible pair of non-rigid
-    /// materials. Pairs of two rigid materials are left out (walls never touch walls).
-    pub fn build(materials: &[Material]) -> Result<Self, MaterialError> {
+    /// Mixes every pair of `materials`.
+    pub fn build(materials: &[Material]) -> Self {
         let count = materials.len();
-        let mut entries = vec![None; count * count];
+        let mut entries = Vec::with_capacity(count * count);
         for a in 0..count {
-            for b in a..count {
-                if materials[a].rigid && materials[b].rigid {
-                    continue;
-                }
-                let p = mix(&materials[a], &materials[b])?;
-                entries[a * count + b] = Some(p);
-                entries[b * count + a] = Some(p);
+            for b in 0..count {
+                entries.push(mix(&materials[a], &materials[b]));
             }
         }
-        Ok(Self { count, entries })
+        Self { count, entries }
     }
 
-    /// Parameters of the pair (a, b). Panics only if a pair of rigid materials is asked
-    /// for, which the simulation never does (walls are not tested against walls).
+    /// Parameters of the pair (a, b). Only called for pairs [`PairTable::check`] accepted.
     #[inline]
     pub fn get(&self, a: u16, b: u16) -> &PairParams {
-        self.entries[a as usize * self.count + b as usize].as_ref().expect("no contact law between two rigid materials")
+        self.entries[a as usize * self.count + b as usize].as_ref().expect("pair checked when listed")
     }
 
     /// Parameters of the pair (a, b), if it has a law.
     pub fn try_get(&self, a: u16, b: u16) -> Option<&PairParams> {
-        self.entries.get(a as usize * self.count + b as usize).and_then(|p| p.as_ref())
+        self.entries.get(a as usize * self.count + b as usize).and_then(|p| p.as_ref().ok())
+    }
+
+    /// Why the pair (a, b) has no law, if it has none.
+    pub fn check(&self, a: u16, b: u16) -> Result<(), MaterialError> {
+        match &self.entries[a as usize * self.count + b as usize] {
+            Ok(_) => Ok(()),
+            Err(e) => Err(e.clone()),
+        }
     }
 }
 

@@ -8,6 +8,7 @@ pub mod contact;
 pub mod laws;
 pub mod material;
 pub mod neighbor;
+pub mod packing;
 pub mod particles;
 pub mod rng;
 pub mod sim;

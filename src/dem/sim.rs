@@ -119,6 +119,27 @@ pub struct SimState {
     pub wall_contacts: Vec<WallContact>,
     pub energy: EnergyLedger,
     pub rng: Rng,
+    /// Grain pairs whose relative motion is integrated each step (contact-law curves).
+    pub probes: Vec<ContactProbe>,
+}
+
+/// Relative motion of one grain pair, integrated while the pair touches: what Fig 4.5 plots
+/// on its abscissae (the springs themselves saturate at the sliding and rolling limits).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ContactProbe {
+    pub i: u32,
+    pub j: u32,
+    /// Σ v_t Δt: relative tangential displacement of the contact points, m.
+    pub tangential_displacement: Vector3<f64>,
+    /// Σ Δϕ_r: relative rolling rotation (4.9), rad.
+    pub rolling_angle: Vector3<f64>,
+}
+
+impl ContactProbe {
+    /// A probe of the pair (i, j), starting from zero.
+    pub fn new(i: usize, j: usize) -> Self {
+        Self { i: i as u32, j: j as u32, tangential_displacement: Vector3::zeros(), rolling_angle: Vector3::zeros() }
+    }
 }
 
 impl SimState {
@@ -138,6 +159,7 @@ impl SimState {
             wall_contacts: vec![],
             energy: EnergyLedger::default(),
             rng: Rng::new(seed),
+            probes: vec![],
         }
     }
 
@@ -158,6 +180,10 @@ impl SimState {
 pub enum SimError {
     #[error(transparent)]
     Material(#[from] MaterialError),
+    #[error("particles {a} and {b} came within reach at step {step}, but {source}")]
+    NoContactLaw { a: usize, b: usize, step: u64, source: MaterialError },
+    #[error("particle {grain} came within reach of wall '{wall}' at step {step}, but {source}")]
+    NoWallLaw { grain: usize, wall: String, step: u64, source: MaterialError },
     #[error("invalid state: {0}")]
     Invalid(String),
     #[error(
@@ -383,7 +409,7 @@ impl Simulation {
     /// and evaluates the initial forces. `threads` = 1 runs on the calling thread.
     pub fn new(state: SimState, threads: usize) -> Result<Self, SimError> {
         validate(&state)?;
-        let table = PairTable::build(&state.materials)?;
+        let table = PairTable::build(&state.materials);
         for (i, &m) in state.particles.material.iter().enumerate() {
             if state.materials[m as usize].rigid {
                 return Err(SimError::Invalid(format!("particle {i} has the rigid material '{}'; only walls may be rigid", state.materials[m as usize].name)));
@@ -421,7 +447,7 @@ impl Simulation {
                 stats: StepStats::default(),
             },
         };
-        sim.rebuild_neighbours();
+        sim.rebuild_neighbours()?;
         sim.ws.v_end.clone_from(&sim.state.particles.velocity);
         sim.ws.w_end.clone_from(&sim.state.particles.angular_velocity);
         if sim.state.step == 0 {
@@ -461,9 +487,10 @@ impl Simulation {
         let wall_travel = self.state.walls.iter().zip(&self.ws.ref_wall).map(|(w, r)| (w.position - r).norm()).fold(0.0, f64::max);
         let d = self.ws.max_displacement + self.ws.max_growth;
         if 2.0 * d > self.state.skin || d + wall_travel > self.state.skin {
-            self.rebuild_neighbours();
+            self.rebuild_neighbours()?;
         }
         let wall_power = self.compute_forces(dt);
+        self.update_probes(dt);
         let [ke, drive_power, gravity_power] = self.kinetic_and_power(dt);
         let e = &mut self.state.energy;
         e.kinetic = ke;
@@ -560,8 +587,9 @@ impl Simulation {
         parts.iter().fold([0.0; 3], |a, b| [a[0] + b[0], a[1] + b[1], a[2] + b[2]])
     }
 
-    /// Rebuilds the grain-pair and grain–wall candidate lists, carrying histories over.
-    fn rebuild_neighbours(&mut self) {
+    /// Rebuilds the grain-pair and grain–wall candidate lists, carrying histories over. Fails
+    /// if a listed pair has no contact law.
+    fn rebuild_neighbours(&mut self) -> Result<(), SimError> {
         let st = &mut self.state;
         let ws = &mut self.ws;
         let p = &st.particles;
@@ -569,6 +597,9 @@ impl Simulation {
         let r_max = p.radius.iter().cloned().fold(0.0, f64::max);
         ws.grid.rebuild(&p.position, 2.0 * r_max + st.skin);
         let candidates = ws.grid.candidate_pairs(&p.position, &p.radius, st.skin, ws.pool.as_ref());
+        for &(i, j) in &candidates {
+            ws.table.check(p.material[i as usize], p.material[j as usize]).map_err(|source| SimError::NoContactLaw { a: i as usize, b: j as usize, step: st.step, source })?;
+        }
         let old = std::mem::take(&mut st.pairs);
         let mut o = old.iter().peekable();
         st.pairs = candidates
@@ -592,6 +623,7 @@ impl Simulation {
                 if ws.colliders.query(k, &p.position[g], p.radius[g], st.skin).is_none() {
                     continue;
                 }
+                ws.table.check(p.material[g], st.walls[k].material).map_err(|source| SimError::NoWallLaw { grain: g, wall: st.walls[k].name.clone(), step: st.step, source })?;
                 let key = (g as u32, k as u16);
                 while o.peek().is_some_and(|c| (c.grain, c.wall) < key) {
                     o.next();
@@ -630,6 +662,7 @@ impl Simulation {
             }
             ws.pair_out.resize(st.pairs.len(), PairOut::default());
         }
+        Ok(())
     }
 
     /// Evaluates all forces and torques with history increment `dt` (0: no advance). Returns
@@ -758,6 +791,26 @@ impl Simulation {
         e.friction += sums.friction;
         e.damping += sums.damping;
         wall_power
+    }
+
+    /// Integrates the probes' relative motion with the half-step velocities of this step.
+    fn update_probes(&mut self, dt: f64) {
+        let p = &self.state.particles;
+        for probe in &mut self.state.probes {
+            let (i, j) = (probe.i as usize, probe.j as usize);
+            let d = p.position[j] - p.position[i];
+            let dist = d.norm();
+            let delta = p.radius[i] + p.radius[j] - dist;
+            if delta <= 0.0 {
+                continue;
+            }
+            let n = d / dist;
+            let (bi, bj) = (p.radius[i] - 0.5 * delta, p.radius[j] - 0.5 * delta);
+            let v_c = p.velocity[i] - p.velocity[j] + (p.angular_velocity[i] * bi + p.angular_velocity[j] * bj).cross(&n);
+            probe.tangential_displacement += (v_c - n * n.dot(&v_c)) * dt;
+            let w = (p.angular_velocity[i] - p.angular_velocity[j]) * dt;
+            probe.rolling_angle += w - n * n.dot(&w);
+        }
     }
 
     fn guard(&self) -> Result<(), SimError> {

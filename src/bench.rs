@@ -1,0 +1,139 @@
+//! The throughput benchmark: a dense packing of N grains in a walled box, stepped 2 000
+//! times, timed for each thread count. Particle-steps per second = N × steps / wall seconds.
+//!
+//! Workload (the issue's, chosen to match LAMMPS `pair granular` Hertz + Mindlin history
+//! runs): radius 0.15 mm ± 10 %, E = 1e8 Pa, ν = 0.3, restitution 0.5, friction 0.5, Hertz
+//! normal law with Tsuji damping, Mindlin tangential springs with history, no gravity,
+//! solid fraction ≈ 0.6, six rigid walls, Δt = 0.1 × the Rayleigh step.
+
+use std::time::Instant;
+
+use nalgebra::Vector3;
+use serde::Serialize;
+
+use crate::dem::material::{HertzModulus, Material, NormalDamping, NormalLawKind, TangentialStiffness};
+use crate::dem::packing::{LatticePacking, fill_lattice};
+use crate::dem::timestep::rayleigh_step;
+use crate::dem::{SimError, SimState, Simulation, Wall, WallShape};
+
+/// One measured row.
+#[derive(Debug, Clone, Serialize)]
+pub struct BenchRow {
+    pub particles: usize,
+    pub threads: usize,
+    pub steps: u64,
+    pub wall_seconds: f64,
+    pub particle_steps_per_second: f64,
+    /// Mean grain–grain contacts per grain during the timed steps (end of run).
+    pub contacts_per_particle: f64,
+    pub neighbour_rebuilds: u64,
+    /// Whether the final state equals the one-thread run bit for bit.
+    pub matches_one_thread: Option<bool>,
+}
+
+fn bench_material() -> Vec<Material> {
+    let sand = Material {
+        name: "bench".into(),
+        density: 2500.0,
+        youngs_modulus: 1e8,
+        poisson_ratio: 0.3,
+        rigid: false,
+        normal_law: NormalLawKind::Hertz,
+        modulus: HertzModulus::Textbook,
+        linear_stiffness: None,
+        normal_damping: NormalDamping::Restitution(0.5),
+        tangential_stiffness: TangentialStiffness::Mindlin,
+        tangential_damping: 0.0,
+        static_friction: 0.5,
+        dynamic_friction: 0.5,
+        rolling_shape: 0.0,
+        rolling_limit: 2.1,
+        rolling_damping: false,
+    };
+    let wall = Material { name: "wall".into(), rigid: true, ..sand.clone() };
+    vec![sand, wall]
+}
+
+/// The benchmark's initial state with exactly `n` grains.
+pub fn bench_state(n: usize, seed: u64) -> SimState {
+    let materials = bench_material();
+    let r0 = 0.15e-3;
+    let g = materials[0].shear_modulus();
+    let dt = 0.1 * rayleigh_step(r0 * 0.9, materials[0].density, g, materials[0].poisson_ratio);
+    let mut spec = LatticePacking { min: Vector3::zeros(), max: Vector3::zeros(), radius: r0, radius_spread: 0.1, solid_fraction: 0.6, velocity_spread: 0.05 };
+    let volume = n as f64 * 4.0 / 3.0 * std::f64::consts::PI * r0.powi(3) * 1.01 / 0.6;
+    let mut side = volume.cbrt();
+    loop {
+        spec.max = Vector3::repeat(side);
+        let mut st = SimState::new(materials.clone(), dt, 0.1 * r0, seed);
+        if fill_lattice(&mut st, &spec, 0) >= n {
+            truncate(&mut st, n);
+            let normals = [Vector3::x(), Vector3::y(), Vector3::z()];
+            for (k, nrm) in normals.iter().enumerate() {
+                for (low, sign) in [(true, 1.0), (false, -1.0)] {
+                    st.walls.push(Wall {
+                        name: format!("{}{}", ["x", "y", "z"][k], if low { "min" } else { "max" }),
+                        shape: WallShape::HalfSpace { normal: nrm * sign },
+                        position: if low { Vector3::zeros() } else { nrm * side },
+                        velocity: Vector3::zeros(),
+                        material: 1,
+                        force: Vector3::zeros(),
+                        displacement: Vector3::zeros(),
+                    });
+                }
+            }
+            return st;
+        }
+        side *= 1.01;
+    }
+}
+
+fn truncate(st: &mut SimState, n: usize) {
+    let p = &mut st.particles;
+    p.position.truncate(n);
+    p.velocity.truncate(n);
+    p.orientation.truncate(n);
+    p.angular_velocity.truncate(n);
+    p.rotation.truncate(n);
+    p.radius.truncate(n);
+    p.mass.truncate(n);
+    p.inertia.truncate(n);
+    p.force.truncate(n);
+    p.torque.truncate(n);
+    p.material.truncate(n);
+    p.motion.truncate(n);
+    p.dissipated.truncate(n);
+}
+
+/// Runs `steps` timed steps (after 20 untimed warm-up steps) for each thread count.
+pub fn run(n: usize, steps: u64, threads: &[usize]) -> Result<Vec<BenchRow>, SimError> {
+    let mut rows = vec![];
+    let mut reference = None;
+    for &t in threads {
+        let mut sim = Simulation::new(bench_state(n, 1), t)?;
+        sim.run_steps(20)?;
+        let rebuilds = sim.stats().rebuilds;
+        let start = Instant::now();
+        sim.run_steps(steps)?;
+        let wall = start.elapsed().as_secs_f64();
+        let contacts = sim.state.contact_count().0 as f64 * 2.0 / n as f64;
+        let matches = match &reference {
+            None => {
+                reference = Some(sim.state.clone());
+                None
+            }
+            Some(r) => Some(*r == sim.state),
+        };
+        rows.push(BenchRow {
+            particles: n,
+            threads: t,
+            steps,
+            wall_seconds: wall,
+            particle_steps_per_second: n as f64 * steps as f64 / wall,
+            contacts_per_particle: contacts,
+            neighbour_rebuilds: sim.stats().rebuilds - rebuilds,
+            matches_one_thread: matches,
+        });
+    }
+    Ok(rows)
+}

@@ -1,0 +1,282 @@
+//! Run outputs: `summary.json`, `timeseries.csv`, `trace.csv`, `contacts.csv` and charts.
+//!
+//! Every file is written atomically: streams go to `<name>.partial` and are renamed when
+//! the run ends (also when it stops with an error, so nothing written so far is lost); whole
+//! files are written to a temporary name, synced and renamed. The summary is written last and
+//! says whether the run completed.
+
+use std::fs::File;
+use std::io::{self, BufWriter, Write};
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+use crate::chart::{Chart, Series};
+use crate::dem::Simulation;
+use crate::dem::timestep::CriticalStep;
+use crate::scene::{ContactColumn, Scene, text_hash};
+
+/// Header of `trace.csv` (positions m, velocities m/s, angular velocities rad/s, forces N,
+/// torques N·m).
+pub const TRACE_HEADER: &str = "t,id,x,y,z,vx,vy,vz,wx,wy,wz,fx,fy,fz,tx,ty,tz";
+
+/// Numeric columns of `contacts.csv` after `t,trace,i,j` (SI units): overlap δ (m, negative
+/// = gap), normal force f_n (N), |f_t| (N), |Σ v_t Δt| the relative tangential displacement
+/// (m), |u_t| the tangential spring (m), |m| the rolling moment (N·m), |Σ Δϕ_r| the relative
+/// rolling angle (rad), |ϕ_r| the rolling spring (rad); then the flags sliding and
+/// rolling_plastic (0/1).
+pub const CONTACT_COLUMNS: [&str; 9] =
+    ["t", "overlap", "normal_force", "tangential_force", "tangential_displacement", "tangential_spring", "rolling_moment", "rolling_angle", "rolling_spring"];
+
+/// Writes `bytes` to `path` atomically: a temporary sibling, synced, then renamed.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> io::Result<()> {
+    let tmp = path.with_extension(format!("{}.tmp", path.extension().and_then(|e| e.to_str()).unwrap_or("")));
+    {
+        let mut f = File::create(&tmp)?;
+        f.write_all(bytes)?;
+        f.sync_all()?;
+    }
+    std::fs::rename(&tmp, path)
+}
+
+/// A CSV file streamed to `<path>.partial` and renamed onto `path` by [`CsvStream::finish`].
+pub struct CsvStream {
+    path: PathBuf,
+    partial: PathBuf,
+    out: BufWriter<File>,
+}
+
+impl CsvStream {
+    /// Creates the stream and writes the header line.
+    pub fn create(path: PathBuf, header: &str) -> io::Result<Self> {
+        let partial = path.with_extension("csv.partial");
+        let mut out = BufWriter::new(File::create(&partial)?);
+        writeln!(out, "{header}")?;
+        Ok(Self { path, partial, out })
+    }
+
+    /// Appends one line (without its newline).
+    pub fn line(&mut self, line: &str) -> io::Result<()> {
+        writeln!(self.out, "{line}")
+    }
+
+    /// Flushes, syncs and renames onto the final name.
+    pub fn finish(mut self) -> io::Result<()> {
+        self.out.flush()?;
+        self.out.get_ref().sync_all()?;
+        std::fs::rename(&self.partial, &self.path)
+    }
+}
+
+/// `summary.json`: what ran, how long, and how it ended.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RunSummary {
+    pub shearlab_version: String,
+    pub scene: String,
+    /// FNV-1a 64 of the scene text.
+    pub scene_hash: String,
+    pub seed: u64,
+    pub particles: usize,
+    pub walls: usize,
+    pub threads: usize,
+    /// Time step, s.
+    pub dt: f64,
+    /// The smallest critical step at the start, s, and its mode.
+    pub critical_dt: Option<f64>,
+    pub critical_mode: Option<String>,
+    pub steps: u64,
+    pub simulated_seconds: f64,
+    pub wall_seconds: f64,
+    pub particle_steps_per_second: f64,
+    /// J.
+    pub final_kinetic_energy: f64,
+    /// Friction plus damping, J.
+    pub dissipated_energy: f64,
+    pub friction_energy: f64,
+    pub damping_energy: f64,
+    /// Energy the integration created (+) or lost (−) beyond the laws' dissipation, J.
+    pub energy_balance_residual: f64,
+    pub contacts: usize,
+    pub wall_contacts: usize,
+    pub neighbour_rebuilds: u64,
+    /// "completed" or "failed".
+    pub status: String,
+    pub error: Option<String>,
+    /// Files written next to this summary.
+    pub outputs: Vec<String>,
+}
+
+/// The writers of one run.
+pub struct RunOutputs {
+    dir: PathBuf,
+    timeseries: CsvStream,
+    trace: Option<CsvStream>,
+    contacts: Option<CsvStream>,
+    traced: Vec<usize>,
+    contact_traces: Vec<(usize, usize)>,
+    /// Per contact trace, the rows written (see [`CONTACT_COLUMNS`]) for charts.
+    contact_rows: Vec<Vec<[f64; 9]>>,
+    critical: CriticalStep,
+}
+
+fn timeseries_header(sim: &Simulation) -> String {
+    let mut h = String::from(
+        "t,step,kinetic_energy,elastic_energy,friction_energy,damping_energy,dissipated_energy,external_work,energy_balance_residual,contacts,wall_contacts",
+    );
+    for w in &sim.state.walls {
+        for c in ["fx", "fy", "fz"] {
+            h.push_str(&format!(",wall_{}_{c}", w.name));
+        }
+    }
+    h
+}
+
+impl RunOutputs {
+    /// Creates `dir` and opens the streams the scene asks for.
+    pub fn create(dir: &Path, scene: &Scene, sim: &Simulation) -> io::Result<Self> {
+        std::fs::create_dir_all(dir)?;
+        let traced = scene.traced();
+        let contact_traces: Vec<(usize, usize)> = scene.file.contact_traces.iter().map(|t| (t.a, t.b)).collect();
+        Ok(Self {
+            dir: dir.into(),
+            timeseries: CsvStream::create(dir.join("timeseries.csv"), &timeseries_header(sim))?,
+            trace: if traced.is_empty() { None } else { Some(CsvStream::create(dir.join("trace.csv"), TRACE_HEADER)?) },
+            contacts: if contact_traces.is_empty() {
+                None
+            } else {
+                let cols = CONTACT_COLUMNS[1..].join(",");
+                Some(CsvStream::create(dir.join("contacts.csv"), &format!("t,trace,i,j,{cols},sliding,rolling_plastic"))?)
+            },
+            contact_rows: vec![vec![]; contact_traces.len()],
+            traced,
+            contact_traces,
+            critical: sim.critical_time_step(),
+        })
+    }
+
+    /// Writes one output row of every stream for the current state.
+    pub fn record(&mut self, sim: &Simulation) -> io::Result<()> {
+        let st = &sim.state;
+        let e = &st.energy;
+        let (c, wc) = st.contact_count();
+        let mut line = format!(
+            "{},{},{},{},{},{},{},{},{},{},{}",
+            st.time,
+            st.step,
+            e.kinetic,
+            e.elastic,
+            e.friction,
+            e.damping,
+            e.dissipated(),
+            e.external_work,
+            e.balance_residual(),
+            c,
+            wc
+        );
+        for w in &st.walls {
+            line.push_str(&format!(",{},{},{}", w.force.x, w.force.y, w.force.z));
+        }
+        self.timeseries.line(&line)?;
+        if let Some(out) = &mut self.trace {
+            let p = &st.particles;
+            for &i in &self.traced {
+                let (x, v, w, f, t) = (p.position[i], p.velocity[i], p.angular_velocity[i], p.force[i], p.torque[i]);
+                out.line(&format!(
+                    "{},{i},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
+                    st.time, x.x, x.y, x.z, v.x, v.y, v.z, w.x, w.y, w.z, f.x, f.y, f.z, t.x, t.y, t.z
+                ))?;
+            }
+        }
+        if let Some(out) = &mut self.contacts {
+            let p = &st.particles;
+            for (k, &(a, b)) in self.contact_traces.iter().enumerate() {
+                let overlap = p.radius[a] + p.radius[b] - (p.position[b] - p.position[a]).norm();
+                let s = st.pair(a, b).map(|c| c.state).unwrap_or_default();
+                let probe = &st.probes[k];
+                let row = [
+                    st.time,
+                    overlap,
+                    s.normal_force,
+                    s.tangential_force.norm(),
+                    probe.tangential_displacement.norm(),
+                    s.tangential_spring.norm(),
+                    s.rolling_moment.norm(),
+                    probe.rolling_angle.norm(),
+                    s.rolling_spring.norm(),
+                ];
+                let nums: Vec<String> = row[1..].iter().map(|v| v.to_string()).collect();
+                out.line(&format!("{},{k},{a},{b},{},{},{}", row[0], nums.join(","), s.sliding as u8, s.rolling_plastic as u8))?;
+                self.contact_rows[k].push(row);
+            }
+        }
+        Ok(())
+    }
+
+    /// Closes the streams, draws the scene's charts and writes `summary.json` last.
+    pub fn finish(self, scene: &Scene, sim: &Simulation, wall_seconds: f64, threads: usize, error: Option<String>) -> io::Result<RunSummary> {
+        let mut outputs = vec!["timeseries.csv".to_string()];
+        self.timeseries.finish()?;
+        if let Some(t) = self.trace {
+            t.finish()?;
+            outputs.push("trace.csv".into());
+        }
+        if let Some(c) = self.contacts {
+            c.finish()?;
+            outputs.push("contacts.csv".into());
+        }
+        for spec in &scene.file.charts {
+            let col = |c: ContactColumn| CONTACT_COLUMNS.iter().position(|h| *h == c.header()).expect("every chart column is a CSV column");
+            let traces: Vec<usize> = if spec.traces.is_empty() { (0..self.contact_traces.len()).collect() } else { spec.traces.clone() };
+            let chart = Chart {
+                title: spec.title.clone(),
+                x_label: spec.x.label().into(),
+                y_label: spec.y.label().into(),
+                series: traces
+                    .iter()
+                    .map(|&k| Series {
+                        label: scene.file.contact_traces[k].label.clone(),
+                        points: self.contact_rows[k].iter().map(|r| (r[col(spec.x)], r[col(spec.y)])).collect(),
+                        dashed: spec.dashed.contains(&k),
+                    })
+                    .collect(),
+            };
+            match chart.write_png(&self.dir.join(&spec.file)) {
+                Ok(()) => outputs.push(spec.file.clone()),
+                // A run that stopped before its first row has nothing to draw: say so, keep the rest.
+                Err(e) => eprintln!("warning: {e}"),
+            }
+        }
+        let st = &sim.state;
+        let (contacts, wall_contacts) = st.contact_count();
+        let smallest = self.critical.smallest();
+        let summary = RunSummary {
+            shearlab_version: env!("CARGO_PKG_VERSION").into(),
+            scene: scene.path.display().to_string(),
+            scene_hash: text_hash(&scene.text),
+            seed: scene.file.seed,
+            particles: st.particles.len(),
+            walls: st.walls.len(),
+            threads,
+            dt: st.dt,
+            critical_dt: smallest.as_ref().map(|s| s.dt),
+            critical_mode: smallest.map(|s| s.mode),
+            steps: st.step,
+            simulated_seconds: st.time,
+            wall_seconds,
+            particle_steps_per_second: if wall_seconds > 0.0 { st.particles.len() as f64 * st.step as f64 / wall_seconds } else { 0.0 },
+            final_kinetic_energy: st.energy.kinetic,
+            dissipated_energy: st.energy.dissipated(),
+            friction_energy: st.energy.friction,
+            damping_energy: st.energy.damping,
+            energy_balance_residual: st.energy.balance_residual(),
+            contacts,
+            wall_contacts,
+            neighbour_rebuilds: sim.stats().rebuilds,
+            status: if error.is_some() { "failed".into() } else { "completed".into() },
+            error,
+            outputs,
+        };
+        write_atomic(&self.dir.join("summary.json"), serde_json::to_string_pretty(&summary).map_err(io::Error::other)?.as_bytes())?;
+        Ok(summary)
+    }
+}

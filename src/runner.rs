@@ -1,0 +1,261 @@
+//! The headless ECS runner: a Bevy `App` with `MinimalPlugins` that steps the core as
+//! systems. The physics never learns it runs inside an ECS (the bevy_rapier pattern).
+//!
+//! [`DemPlugin`] puts four chained system sets into `FixedUpdate`, one tick each:
+//!
+//! | # | set | system | what it does |
+//! |---|-----|--------|--------------|
+//! | 1 | [`DemSystems::SyncIn`] | `apply_controls` | turns [`DemControl`] (pause, single steps, budget) into this tick's step budget; later, UI edits are applied here |
+//! | 2 | [`DemSystems::Step`] | `advance_simulation` | steps [`DemSimulation`] until the next output time, the end, or the budget |
+//! | 3 | [`DemSystems::WriteBack`] | `publish_status` | copies clock, energies and contact counts into [`DemStatus`] for renderers and UIs |
+//! | 4 | [`DemSystems::Output`] | `write_outputs` | writes output rows when due, the progress line, and at the end the summary; then sends `AppExit` |
+//!
+//! A render plugin orders its systems after `DemSystems::WriteBack` and reads
+//! `DemSimulation` (state) and `DemStatus`. Headless, each `app.update()` runs one tick: the
+//! runner sets `TimeUpdateStrategy::ManualDuration` to the fixed timestep. Results do not
+//! depend on how steps fall into ticks: outputs are taken at fixed simulated times.
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+use bevy::app::AppExit;
+use bevy::prelude::*;
+use bevy::time::TimeUpdateStrategy;
+
+use crate::dem::Simulation;
+use crate::output::{RunOutputs, RunSummary};
+use crate::scene::{Scene, SceneError};
+
+/// The chained system sets of one DEM tick, in order.
+#[derive(SystemSet, Debug, Clone, PartialEq, Eq, Hash)]
+pub enum DemSystems {
+    /// Apply controls and queued edits to the simulation.
+    SyncIn,
+    /// Advance the simulation.
+    Step,
+    /// Publish the new state to the ECS.
+    WriteBack,
+    /// Measure and write outputs.
+    Output,
+}
+
+/// The simulation, owned by the app.
+#[derive(Resource)]
+pub struct DemSimulation(pub Simulation);
+
+/// Play / pause / single-step, set by a UI or a test.
+#[derive(Resource, Debug, Clone)]
+pub struct DemControl {
+    pub paused: bool,
+    /// Steps to take while paused (consumed by the next tick).
+    pub single_steps: u64,
+    /// Most steps one tick may take while playing (keeps a window responsive).
+    pub max_steps_per_tick: u64,
+}
+
+impl Default for DemControl {
+    fn default() -> Self {
+        Self { paused: false, single_steps: 0, max_steps_per_tick: 100_000 }
+    }
+}
+
+/// What a renderer or UI reads after each tick.
+#[derive(Resource, Debug, Clone, Default)]
+pub struct DemStatus {
+    pub step: u64,
+    /// s.
+    pub time: f64,
+    /// J.
+    pub kinetic_energy: f64,
+    pub contacts: usize,
+    pub finished: bool,
+    pub error: Option<String>,
+    /// The summary, once finished.
+    pub summary: Option<RunSummary>,
+}
+
+/// When outputs are due and when the run ends.
+#[derive(Resource, Debug, Clone)]
+pub struct DemClock {
+    /// s.
+    pub end_time: f64,
+    /// s.
+    pub output_interval: f64,
+    pub next_output: f64,
+    /// Step of the last written row.
+    pub last_output_step: Option<u64>,
+    budget: u64,
+}
+
+impl DemClock {
+    fn due(&self, sim: &Simulation) -> bool {
+        sim.state.time >= self.next_output - 0.5 * sim.state.dt
+    }
+
+    fn at_end(&self, sim: &Simulation) -> bool {
+        sim.state.time >= self.end_time - 0.5 * sim.state.dt
+    }
+}
+
+/// Output writers and run bookkeeping.
+#[derive(Resource)]
+pub struct DemRecorder {
+    scene: Scene,
+    outputs: Option<RunOutputs>,
+    threads: usize,
+    started: Instant,
+    progress: Option<Instant>,
+}
+
+/// The DEM systems and their sets (see the module documentation).
+pub struct DemPlugin;
+
+impl Plugin for DemPlugin {
+    fn build(&self, app: &mut App) {
+        app.init_resource::<DemControl>()
+            .init_resource::<DemStatus>()
+            .configure_sets(FixedUpdate, (DemSystems::SyncIn, DemSystems::Step, DemSystems::WriteBack, DemSystems::Output).chain())
+            .add_systems(
+                FixedUpdate,
+                (
+                    apply_controls.in_set(DemSystems::SyncIn),
+                    advance_simulation.in_set(DemSystems::Step),
+                    publish_status.in_set(DemSystems::WriteBack),
+                    write_outputs.in_set(DemSystems::Output),
+                ),
+            );
+    }
+}
+
+fn apply_controls(mut control: ResMut<DemControl>, mut clock: ResMut<DemClock>) {
+    clock.budget = if control.paused { std::mem::take(&mut control.single_steps) } else { control.max_steps_per_tick };
+}
+
+fn advance_simulation(mut sim: ResMut<DemSimulation>, clock: Res<DemClock>, mut status: ResMut<DemStatus>) {
+    if status.finished || status.error.is_some() {
+        return;
+    }
+    let sim = &mut sim.0;
+    for _ in 0..clock.budget {
+        if clock.due(sim) || clock.at_end(sim) {
+            break;
+        }
+        if let Err(e) = sim.step() {
+            status.error = Some(e.to_string());
+            break;
+        }
+    }
+}
+
+fn publish_status(sim: Res<DemSimulation>, mut status: ResMut<DemStatus>) {
+    let st = &sim.0.state;
+    status.step = st.step;
+    status.time = st.time;
+    status.kinetic_energy = st.energy.kinetic;
+    status.contacts = st.contact_count().0;
+}
+
+fn write_outputs(sim: Res<DemSimulation>, mut clock: ResMut<DemClock>, mut rec: ResMut<DemRecorder>, mut status: ResMut<DemStatus>, mut exit: MessageWriter<AppExit>) {
+    if status.finished {
+        return;
+    }
+    let sim = &sim.0;
+    let ending = clock.at_end(sim) || status.error.is_some();
+    if (clock.due(sim) || ending) && clock.last_output_step != Some(sim.state.step) {
+        if let Some(out) = rec.outputs.as_mut() {
+            if let Err(e) = out.record(sim) {
+                status.error.get_or_insert(format!("writing outputs: {e}"));
+            }
+        }
+        clock.last_output_step = Some(sim.state.step);
+    }
+    while clock.due(sim) {
+        clock.next_output += clock.output_interval;
+    }
+    if rec.progress.is_some_and(|t| t.elapsed() > Duration::from_millis(500)) || (ending && rec.progress.is_some()) {
+        rec.progress = Some(Instant::now());
+        print_progress(sim, &clock, rec.started.elapsed().as_secs_f64(), ending);
+    }
+    if ending || status.error.is_some() {
+        let wall = rec.started.elapsed().as_secs_f64();
+        let threads = rec.threads;
+        let rec = &mut *rec;
+        let outputs = rec.outputs.take().expect("outputs are finished once");
+        match outputs.finish(&rec.scene, sim, wall, threads, status.error.clone()) {
+            Ok(summary) => status.summary = Some(summary),
+            Err(e) => {
+                status.error.get_or_insert(format!("writing outputs: {e}"));
+            }
+        }
+        status.finished = true;
+        exit.write(if status.error.is_some() { AppExit::error() } else { AppExit::Success });
+    }
+}
+
+fn print_progress(sim: &Simulation, clock: &DemClock, wall: f64, done: bool) {
+    let st = &sim.state;
+    let frac = (st.time / clock.end_time).clamp(0.0, 1.0);
+    let width = 30;
+    let filled = (frac * width as f64) as usize;
+    let rate = st.particles.len() as f64 * st.step as f64 / wall.max(1e-9);
+    let eta = if frac > 0.0 { wall * (1.0 - frac) / frac } else { f64::NAN };
+    let mut err = std::io::stderr();
+    let _ = write!(
+        err,
+        "\r[{}{}] step {} t = {:.4e} s  {:.3e} particle-steps/s  ETA {:.0} s ",
+        "#".repeat(filled),
+        "-".repeat(width - filled),
+        st.step,
+        st.time,
+        rate,
+        eta
+    );
+    if done {
+        let _ = writeln!(err);
+    }
+}
+
+/// Builds the headless app for `scene`, writing into `out`. Each `app.update()` runs one
+/// tick; `DemStatus::finished` says when the run is over.
+pub fn headless_app(scene: &Scene, out: &Path, threads: usize, progress: bool) -> Result<App, RunError> {
+    let sim = scene.build(threads).map_err(RunError::Scene)?;
+    let outputs = RunOutputs::create(out, scene, &sim).map_err(|e| RunError::Io(out.into(), e))?;
+    let tick = Duration::from_millis(10);
+    let mut app = App::new();
+    app.add_plugins(MinimalPlugins)
+        .insert_resource(Time::<Fixed>::from_duration(tick))
+        .insert_resource(TimeUpdateStrategy::ManualDuration(tick))
+        .add_plugins(DemPlugin)
+        .insert_resource(DemClock { end_time: scene.duration(), output_interval: scene.output_interval(), next_output: 0.0, last_output_step: None, budget: 0 })
+        .insert_resource(DemRecorder { scene: scene.clone(), outputs: Some(outputs), threads, started: Instant::now(), progress: progress.then(Instant::now) })
+        .insert_resource(DemSimulation(sim));
+    app.finish();
+    app.cleanup();
+    Ok(app)
+}
+
+/// Why a run could not start.
+#[derive(Debug, thiserror::Error)]
+pub enum RunError {
+    #[error(transparent)]
+    Scene(SceneError),
+    #[error("{0}: {1}")]
+    Io(PathBuf, std::io::Error),
+}
+
+/// Runs `scene` headless to its end and returns the summary (which carries the error if the
+/// run stopped early; its outputs are complete up to that step).
+pub fn run_scene(scene: &Scene, out: &Path, threads: usize, progress: bool) -> Result<RunSummary, RunError> {
+    let mut app = headless_app(scene, out, threads, progress)?;
+    loop {
+        app.update();
+        let status = app.world().resource::<DemStatus>();
+        if status.finished {
+            return match &status.summary {
+                Some(s) => Ok(s.clone()),
+                None => Err(RunError::Io(out.into(), std::io::Error::other(status.error.clone().unwrap_or_default()))),
+            };
+        }
+    }
+}

@@ -1,0 +1,753 @@
+//! Scene files, format v1: typed RON, unknown fields rejected, values in SI or in the
+//! thesis's consistent {mm, g, ms} system, converted to SI on load.
+//!
+//! A bad scene gets an error naming the file, line and column, the field path and the value
+//! (`scenes/x.ron:12:31: materials[0].poisson_ratio = 0.7: must lie in (-1, 0.5)`). Values
+//! that are wrong on their own are caught while parsing (so the position is exact); those that
+//! are wrong only together with others (an unknown material name, μ_d > μ_s, a time step above
+//! the critical one) are checked after parsing and located by searching the text for the field.
+
+use std::fmt;
+use std::path::{Path, PathBuf};
+
+use nalgebra::Vector3;
+use serde::{Deserialize, Deserializer, Serialize};
+
+use crate::dem::material::{HertzModulus, Material, NormalDamping, NormalLawKind, TangentialStiffness};
+use crate::dem::packing::{LatticePacking, fill_lattice};
+use crate::dem::sim::ContactProbe;
+use crate::dem::{Motion, SimState, Simulation, Wall, WallShape};
+
+/// The unit system a scene's numbers are written in.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+pub enum Units {
+    /// SI: m, kg, s, N, Pa, kg/m³, N/m, N·s/m.
+    #[default]
+    SI,
+    /// The thesis's consistent system {mm, g, ms} (MODEL.md §9): lengths in mm, masses in g,
+    /// times in ms, hence forces in N, stresses in N/mm² = MPa, densities in g/mm³,
+    /// stiffnesses in N/mm, damping in N·ms/mm = N·s/m, velocities in mm/ms = m/s,
+    /// angular velocities in rad/ms, accelerations in mm/ms² = 1000 m/s².
+    Thesis,
+}
+
+/// Physical dimension of a scene value, for unit conversion.
+#[derive(Debug, Clone, Copy)]
+enum Dim {
+    Length,
+    Time,
+    Velocity,
+    AngularVelocity,
+    Acceleration,
+    Stress,
+    Density,
+    Stiffness,
+    Damping,
+}
+
+impl Units {
+    /// Factor that turns a value of dimension `d` in these units into SI.
+    fn factor(self, d: Dim) -> f64 {
+        let (l, m, t) = match self {
+            Units::SI => (1.0, 1.0, 1.0),
+            Units::Thesis => (1e-3, 1e-3, 1e-3),
+        };
+        match d {
+            Dim::Length => l,
+            Dim::Time => t,
+            Dim::Velocity => l / t,
+            Dim::AngularVelocity => 1.0 / t,
+            Dim::Acceleration => l / (t * t),
+            Dim::Stress => m / (l * t * t),
+            Dim::Density => m / (l * l * l),
+            Dim::Stiffness => m / (t * t),
+            Dim::Damping => m / t,
+        }
+    }
+}
+
+macro_rules! checked_f64 {
+    ($(#[$doc:meta])* $name:ident, $check:expr, $what:literal) => {
+        $(#[$doc])*
+        #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+        #[serde(transparent)]
+        pub struct $name(pub f64);
+        impl<'de> Deserialize<'de> for $name {
+            fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+                let v = f64::deserialize(d)?;
+                let ok: fn(f64) -> bool = $check;
+                if v.is_finite() && ok(v) { Ok($name(v)) } else { Err(serde::de::Error::custom(format!("value {v} {}", $what))) }
+            }
+        }
+    };
+}
+
+checked_f64!(
+    /// A finite value > 0.
+    Positive, |v| v > 0.0, "must be positive and finite"
+);
+checked_f64!(
+    /// A finite value ≥ 0.
+    NonNegative, |v| v >= 0.0, "must be non-negative and finite"
+);
+checked_f64!(
+    /// A Poisson ratio in (−1, 0.5).
+    Poisson, |v| v > -1.0 && v < 0.5, "must lie in (-1, 0.5)"
+);
+checked_f64!(
+    /// A coefficient of restitution in (0, 1].
+    Restitution, |v| v > 0.0 && v <= 1.0, "must lie in (0, 1]"
+);
+checked_f64!(
+    /// A fraction in (0, 1].
+    Fraction, |v| v > 0.0 && v <= 1.0, "must lie in (0, 1]"
+);
+
+/// A 3-vector written as `(x, y, z)`.
+pub type Vec3Spec = (f64, f64, f64);
+
+fn vec3(v: Vec3Spec, f: f64) -> Vector3<f64> {
+    Vector3::new(v.0, v.1, v.2) * f
+}
+
+/// Normal damping as written in a scene.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub enum DampingSpec {
+    #[default]
+    None,
+    /// D_n in N·s/m (SI) or N·ms/mm (thesis units, the same number).
+    Coefficient(NonNegative),
+    /// Target coefficient of restitution (see [`NormalDamping::Restitution`]).
+    Restitution(Restitution),
+}
+
+/// Tangential stiffness as written in a scene.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub enum TangentialSpec {
+    /// K_t in N/m (SI) or N/mm (thesis).
+    Constant(NonNegative),
+    /// K_t = 8 G* √(R* δ).
+    #[default]
+    Mindlin,
+}
+
+fn default_rolling_limit() -> Positive {
+    Positive(2.1)
+}
+
+/// A material (MODEL.md §3–5, §9).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MaterialSpec {
+    pub name: String,
+    /// kg/m³ or g/mm³. Walls ignore it.
+    pub density: Positive,
+    /// Pa or MPa.
+    pub youngs_modulus: Positive,
+    pub poisson_ratio: Poisson,
+    /// A rigid wall material: no compliance of its own.
+    #[serde(default)]
+    pub rigid: bool,
+    #[serde(default = "default_normal_law")]
+    pub normal_law: NormalLawKind,
+    #[serde(default)]
+    pub modulus: HertzModulus,
+    /// K_n^lin in N/m or N/mm: the linear law's stiffness, also used by rolling resistance.
+    #[serde(default)]
+    pub linear_stiffness: Option<Positive>,
+    #[serde(default)]
+    pub normal_damping: DampingSpec,
+    #[serde(default)]
+    pub tangential_stiffness: TangentialSpec,
+    /// D_t in N·s/m (N·ms/mm).
+    #[serde(default = "zero")]
+    pub tangential_damping: NonNegative,
+    #[serde(default = "zero")]
+    pub static_friction: NonNegative,
+    /// Defaults to the static coefficient.
+    #[serde(default)]
+    pub dynamic_friction: Option<NonNegative>,
+    /// c_s of (4.20); 0 = no rolling resistance.
+    #[serde(default = "zero")]
+    pub rolling_shape: NonNegative,
+    /// ζ of (4.24).
+    #[serde(default = "default_rolling_limit")]
+    pub rolling_limit: Positive,
+    #[serde(default)]
+    pub rolling_damping: bool,
+}
+
+fn zero() -> NonNegative {
+    NonNegative(0.0)
+}
+
+fn default_normal_law() -> NormalLawKind {
+    NormalLawKind::Hertz
+}
+
+/// One particle written out explicitly.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ParticleSpec {
+    /// m or mm.
+    pub radius: Positive,
+    /// m or mm.
+    pub position: Vec3Spec,
+    /// m/s (either system).
+    #[serde(default)]
+    pub velocity: Vec3Spec,
+    /// rad/s or rad/ms.
+    #[serde(default)]
+    pub angular_velocity: Vec3Spec,
+    pub material: String,
+    /// Held in place: no translation, no rotation.
+    #[serde(default)]
+    pub fixed: bool,
+    /// Translation at this constant velocity instead of by forces.
+    #[serde(default)]
+    pub prescribed_velocity: Option<Vec3Spec>,
+    /// Rotation at this constant angular velocity instead of by torques.
+    #[serde(default)]
+    pub prescribed_angular_velocity: Option<Vec3Spec>,
+    /// Written to `trace.csv` at every output.
+    #[serde(default)]
+    pub traced: bool,
+}
+
+/// Generated particles.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub enum PackingSpec {
+    /// A jittered face-centred-cubic lattice filling a box (see [`LatticePacking`]).
+    Lattice {
+        /// Box corners, m or mm.
+        min: Vec3Spec,
+        max: Vec3Spec,
+        /// Mean radius, m or mm.
+        radius: Positive,
+        /// Radii uniform in r (1 ± spread).
+        radius_spread: NonNegative,
+        /// Target solid fraction of the box.
+        solid_fraction: Fraction,
+        /// Random velocity components in ±this, m/s.
+        velocity_spread: NonNegative,
+        material: String,
+    },
+}
+
+/// Geometry of a wall as written in a scene.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub enum WallShapeSpec {
+    /// Grains live on the side `normal` points to.
+    HalfSpace { normal: Vec3Spec },
+    /// Half extents, m or mm.
+    Cuboid { half_extents: Vec3Spec },
+}
+
+/// A wall or platen.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct WallSpec {
+    pub name: String,
+    pub shape: WallShapeSpec,
+    /// m or mm.
+    pub position: Vec3Spec,
+    /// Constant velocity, m/s.
+    #[serde(default)]
+    pub velocity: Vec3Spec,
+    pub material: String,
+}
+
+/// How the time step is chosen.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub enum TimeStepSpec {
+    /// This fraction of the smallest critical step (MODEL.md §8).
+    FractionOfCritical(Positive),
+    /// An absolute step, s or ms.
+    Absolute(Positive),
+}
+
+/// A grain pair whose contact is written to `contacts.csv` at every output.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ContactTraceSpec {
+    pub a: usize,
+    pub b: usize,
+    /// Series name in charts.
+    #[serde(default)]
+    pub label: String,
+}
+
+/// A column of `contacts.csv` a chart can plot.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum ContactColumn {
+    Time,
+    Overlap,
+    NormalForce,
+    TangentialForce,
+    TangentialDisplacement,
+    TangentialSpring,
+    RollingMoment,
+    RollingAngle,
+    RollingSpring,
+}
+
+impl ContactColumn {
+    /// The CSV header name.
+    pub fn header(self) -> &'static str {
+        match self {
+            ContactColumn::Time => "t",
+            ContactColumn::Overlap => "overlap",
+            ContactColumn::NormalForce => "normal_force",
+            ContactColumn::TangentialForce => "tangential_force",
+            ContactColumn::TangentialDisplacement => "tangential_displacement",
+            ContactColumn::TangentialSpring => "tangential_spring",
+            ContactColumn::RollingMoment => "rolling_moment",
+            ContactColumn::RollingAngle => "rolling_angle",
+            ContactColumn::RollingSpring => "rolling_spring",
+        }
+    }
+
+    /// Axis label with SI unit.
+    pub fn label(self) -> &'static str {
+        match self {
+            ContactColumn::Time => "time t (s)",
+            ContactColumn::Overlap => "overlap δ (m)",
+            ContactColumn::NormalForce => "normal force f_n (N)",
+            ContactColumn::TangentialForce => "tangential force |f_t| (N)",
+            ContactColumn::TangentialDisplacement => "relative tangential displacement |u_c,t| (m)",
+            ContactColumn::TangentialSpring => "tangential spring |u_t| (m)",
+            ContactColumn::RollingMoment => "rolling moment |m| (N·m)",
+            ContactColumn::RollingAngle => "relative rolling angle |ϕ_r| (rad)",
+            ContactColumn::RollingSpring => "rolling spring (rad)",
+        }
+    }
+}
+
+/// A PNG chart of traced contacts, one series per trace.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ChartSpec {
+    /// File name inside the output directory.
+    pub file: String,
+    #[serde(default)]
+    pub title: String,
+    pub x: ContactColumn,
+    pub y: ContactColumn,
+    /// Indices into `contact_traces`; empty = all.
+    #[serde(default)]
+    pub traces: Vec<usize>,
+    /// Indices of traces drawn dashed.
+    #[serde(default)]
+    pub dashed: Vec<usize>,
+}
+
+/// A scene file as written (format v1).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SceneFile {
+    /// Format version: 1.
+    pub version: u32,
+    #[serde(default)]
+    pub name: String,
+    #[serde(default)]
+    pub description: String,
+    #[serde(default)]
+    pub units: Units,
+    /// Seed of the random-number generator (packings).
+    #[serde(default)]
+    pub seed: u64,
+    /// m/s² or mm/ms².
+    #[serde(default)]
+    pub gravity: Vec3Spec,
+    pub materials: Vec<MaterialSpec>,
+    #[serde(default)]
+    pub particles: Vec<ParticleSpec>,
+    #[serde(default)]
+    pub packings: Vec<PackingSpec>,
+    #[serde(default)]
+    pub walls: Vec<WallSpec>,
+    pub time_step: TimeStepSpec,
+    /// Accept a step above the critical one (stability studies); the guard still stops a
+    /// diverging run.
+    #[serde(default)]
+    pub allow_above_critical: bool,
+    /// Simulated duration, s or ms.
+    pub duration: Positive,
+    /// Interval between output rows, s or ms.
+    pub output_interval: Positive,
+    /// Verlet skin, m or mm; default 0.1 × the mean radius.
+    #[serde(default)]
+    pub skin: Option<Positive>,
+    #[serde(default)]
+    pub contact_traces: Vec<ContactTraceSpec>,
+    #[serde(default)]
+    pub charts: Vec<ChartSpec>,
+}
+
+/// A scene-file error with its location.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SceneError {
+    pub file: PathBuf,
+    /// 1-based line and column, where known.
+    pub position: Option<(usize, usize)>,
+    /// Field path, e.g. `materials[0].poisson_ratio`.
+    pub field: String,
+    pub message: String,
+}
+
+impl fmt::Display for SceneError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "{}", self.file.display())?;
+        if let Some((l, c)) = self.position {
+            write!(f, ":{l}:{c}")?;
+        }
+        if self.field.is_empty() { write!(f, ": {}", self.message) } else { write!(f, ": {}: {}", self.field, self.message) }
+    }
+}
+
+impl std::error::Error for SceneError {}
+
+/// A loaded scene: the parsed file, its text and where it came from.
+#[derive(Debug, Clone)]
+pub struct Scene {
+    pub path: PathBuf,
+    pub text: String,
+    pub file: SceneFile,
+}
+
+/// FNV-1a 64 of the scene text, hex: identifies the exact input in summaries.
+pub fn text_hash(text: &str) -> String {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for b in text.bytes() {
+        h ^= b as u64;
+        h = h.wrapping_mul(0x0000_0100_0000_01b3);
+    }
+    format!("{h:016x}")
+}
+
+impl Scene {
+    /// Reads and parses a scene file.
+    pub fn load(path: &Path) -> Result<Scene, SceneError> {
+        let text = std::fs::read_to_string(path).map_err(|e| SceneError { file: path.into(), position: None, field: String::new(), message: format!("cannot read: {e}") })?;
+        Self::parse(path, text)
+    }
+
+    /// Parses scene text; `path` names it in errors.
+    pub fn parse(path: &Path, text: String) -> Result<Scene, SceneError> {
+        let err = |position, field: String, message: String| SceneError { file: path.into(), position, field, message };
+        // `implicit_some`: optional fields are written as plain values, `linear_stiffness: 3580`.
+        let options = ron::Options::default().with_default_extension(ron::extensions::Extensions::IMPLICIT_SOME);
+        let mut de = ron::Deserializer::from_str_with_options(&text, &options).map_err(|e| err(Some((e.span.start.line, e.span.start.col)), String::new(), e.code.to_string()))?;
+        let file: SceneFile = match serde_path_to_error::deserialize(&mut de) {
+            Ok(f) => f,
+            Err(e) => {
+                let field = e.path().to_string();
+                let spanned = de.span_error(e.into_inner());
+                return Err(err(Some((spanned.span.start.line, spanned.span.start.col)), if field == "." { String::new() } else { field }, spanned.code.to_string()));
+            }
+        };
+        if let Err(e) = de.end() {
+            let spanned = de.span_error(e);
+            return Err(err(Some((spanned.span.start.line, spanned.span.start.col)), String::new(), spanned.code.to_string()));
+        }
+        let scene = Scene { path: path.into(), text, file };
+        scene.check()?;
+        Ok(scene)
+    }
+
+    /// An error at the first occurrence of `key:` in the text (best effort).
+    fn error_at(&self, key: &str, occurrence: usize, field: String, message: String) -> SceneError {
+        let needle = format!("{key}:");
+        let mut position = None;
+        let mut seen = 0;
+        for (l, line) in self.text.lines().enumerate() {
+            let mut from = 0;
+            while let Some(c) = line[from..].find(&needle) {
+                if seen == occurrence {
+                    position = Some((l + 1, from + c + 1));
+                    break;
+                }
+                seen += 1;
+                from += c + needle.len();
+            }
+            if position.is_some() {
+                break;
+            }
+        }
+        SceneError { file: self.path.clone(), position, field, message }
+    }
+
+    fn material_index(&self, name: &str, key: &str, occurrence: usize, field: String) -> Result<u16, SceneError> {
+        self.file.materials.iter().position(|m| m.name == name).map(|i| i as u16).ok_or_else(|| {
+            let names: Vec<&str> = self.file.materials.iter().map(|m| m.name.as_str()).collect();
+            self.error_at(key, occurrence, field, format!("\"{name}\": no material of that name (defined: {})", names.join(", ")))
+        })
+    }
+
+    /// Cross-field checks that parsing alone cannot make.
+    fn check(&self) -> Result<(), SceneError> {
+        let f = &self.file;
+        if f.version != 1 {
+            return Err(self.error_at("version", 0, "version".into(), format!("{}: only version 1 is known", f.version)));
+        }
+        if f.materials.is_empty() {
+            return Err(self.error_at("materials", 0, "materials".into(), "at least one material is needed".into()));
+        }
+        for (k, m) in f.materials.iter().enumerate() {
+            if f.materials[..k].iter().any(|o| o.name == m.name) {
+                return Err(self.error_at("name", k, format!("materials[{k}].name"), format!("\"{}\" is defined twice", m.name)));
+            }
+            if let Some(mu_d) = m.dynamic_friction {
+                if mu_d.0 > m.static_friction.0 {
+                    return Err(self.error_at(
+                        "dynamic_friction",
+                        f.materials[..k].iter().filter(|o| o.dynamic_friction.is_some()).count(),
+                        format!("materials[{k}].dynamic_friction"),
+                        format!("{} exceeds static_friction {}", mu_d.0, m.static_friction.0),
+                    ));
+                }
+            }
+            if m.normal_law == NormalLawKind::Linear && m.linear_stiffness.is_none() && !m.rigid {
+                return Err(self.error_at("name", k, format!("materials[{k}].linear_stiffness"), "the linear normal law needs linear_stiffness".into()));
+            }
+        }
+        let mut occurrence = 0;
+        for (k, p) in f.particles.iter().enumerate() {
+            self.material_index(&p.material, "material", occurrence, format!("particles[{k}].material"))?;
+            occurrence += 1;
+            if p.fixed && (p.prescribed_velocity.is_some() || p.prescribed_angular_velocity.is_some()) {
+                return Err(self.error_at("fixed", 0, format!("particles[{k}].fixed"), "a fixed particle cannot also have a prescribed velocity".into()));
+            }
+        }
+        for (k, p) in f.packings.iter().enumerate() {
+            let PackingSpec::Lattice { material, min, max, .. } = p;
+            self.material_index(material, "material", occurrence, format!("packings[{k}].material"))?;
+            occurrence += 1;
+            if !(max.0 > min.0 && max.1 > min.1 && max.2 > min.2) {
+                return Err(self.error_at("max", k, format!("packings[{k}].max"), format!("{max:?} must exceed min {min:?} in every coordinate")));
+            }
+        }
+        for (k, w) in f.walls.iter().enumerate() {
+            self.material_index(&w.material, "material", occurrence, format!("walls[{k}].material"))?;
+            occurrence += 1;
+            if let WallShapeSpec::HalfSpace { normal } = w.shape {
+                if vec3(normal, 1.0).norm() == 0.0 {
+                    return Err(self.error_at("normal", k, format!("walls[{k}].shape.normal"), "must not be zero".into()));
+                }
+            }
+        }
+        let n = f.particles.len();
+        for (k, t) in f.contact_traces.iter().enumerate() {
+            for (key, idx) in [("a", t.a), ("b", t.b)] {
+                if idx >= n {
+                    return Err(self.error_at(key, k, format!("contact_traces[{k}].{key}"), format!("{idx}: only {n} particles are listed")));
+                }
+            }
+            if t.a == t.b {
+                return Err(self.error_at("a", k, format!("contact_traces[{k}]"), "a particle has no contact with itself".into()));
+            }
+        }
+        for (k, c) in f.charts.iter().enumerate() {
+            if f.contact_traces.is_empty() {
+                return Err(self.error_at("file", k, format!("charts[{k}]"), "charts plot contact traces, and there are none".into()));
+            }
+            if let Some(&bad) = c.traces.iter().chain(&c.dashed).find(|&&t| t >= f.contact_traces.len()) {
+                return Err(self.error_at("traces", k, format!("charts[{k}].traces"), format!("{bad}: only {} contact traces", f.contact_traces.len())));
+            }
+            if !c.file.ends_with(".png") || c.file.contains('/') {
+                return Err(self.error_at("file", k, format!("charts[{k}].file"), format!("\"{}\" must be a plain file name ending in .png", c.file)));
+            }
+        }
+        if f.output_interval.0 > f.duration.0 {
+            return Err(self.error_at("output_interval", 0, "output_interval".into(), format!("{} exceeds the duration {}", f.output_interval.0, f.duration.0)));
+        }
+        Ok(())
+    }
+
+    /// Simulated duration, s.
+    pub fn duration(&self) -> f64 {
+        self.file.duration.0 * self.file.units.factor(Dim::Time)
+    }
+
+    /// Output interval, s.
+    pub fn output_interval(&self) -> f64 {
+        self.file.output_interval.0 * self.file.units.factor(Dim::Time)
+    }
+
+    /// Indices of traced particles.
+    pub fn traced(&self) -> Vec<usize> {
+        self.file.particles.iter().enumerate().filter(|(_, p)| p.traced).map(|(i, _)| i).collect()
+    }
+
+    /// Materials in SI.
+    pub fn materials(&self) -> Vec<Material> {
+        let u = self.file.units;
+        self.file
+            .materials
+            .iter()
+            .map(|m| Material {
+                name: m.name.clone(),
+                density: m.density.0 * u.factor(Dim::Density),
+                youngs_modulus: m.youngs_modulus.0 * u.factor(Dim::Stress),
+                poisson_ratio: m.poisson_ratio.0,
+                rigid: m.rigid,
+                normal_law: m.normal_law,
+                modulus: m.modulus,
+                linear_stiffness: m.linear_stiffness.map(|k| k.0 * u.factor(Dim::Stiffness)),
+                normal_damping: match m.normal_damping {
+                    DampingSpec::None => NormalDamping::None,
+                    DampingSpec::Coefficient(d) => NormalDamping::Coefficient(d.0 * u.factor(Dim::Damping)),
+                    DampingSpec::Restitution(e) => NormalDamping::Restitution(e.0),
+                },
+                tangential_stiffness: match m.tangential_stiffness {
+                    TangentialSpec::Constant(k) => TangentialStiffness::Constant(k.0 * u.factor(Dim::Stiffness)),
+                    TangentialSpec::Mindlin => TangentialStiffness::Mindlin,
+                },
+                tangential_damping: m.tangential_damping.0 * u.factor(Dim::Damping),
+                static_friction: m.static_friction.0,
+                dynamic_friction: m.dynamic_friction.unwrap_or(m.static_friction).0,
+                rolling_shape: m.rolling_shape.0,
+                rolling_limit: m.rolling_limit.0,
+                rolling_damping: m.rolling_damping,
+            })
+            .collect()
+    }
+
+    /// Builds the initial simulation state in SI. Fails (with the scene's location) if the
+    /// time step is above the critical one or the materials cannot be mixed.
+    pub fn build(&self, threads: usize) -> Result<Simulation, SceneError> {
+        let f = &self.file;
+        let u = f.units;
+        let (lf, vf, wf) = (u.factor(Dim::Length), u.factor(Dim::Velocity), u.factor(Dim::AngularVelocity));
+        let materials = self.materials();
+        let mut st = SimState::new(materials.clone(), 1.0, 0.0, f.seed);
+        st.gravity = vec3(f.gravity, u.factor(Dim::Acceleration));
+        st.allow_above_critical = f.allow_above_critical;
+        let find = |name: &str| f.materials.iter().position(|m| &m.name == name).expect("checked") as u16;
+        for p in &f.particles {
+            let mat = find(&p.material);
+            let i = st.particles.push(vec3(p.position, lf), p.radius.0 * lf, materials[mat as usize].density, mat);
+            st.particles.velocity[i] = vec3(p.velocity, vf);
+            st.particles.angular_velocity[i] = vec3(p.angular_velocity, wf);
+            st.particles.motion[i] = if p.fixed {
+                Motion::FIXED
+            } else {
+                Motion { velocity: p.prescribed_velocity.map(|v| vec3(v, vf)), angular_velocity: p.prescribed_angular_velocity.map(|w| vec3(w, wf)) }
+            };
+            if let Some(v) = st.particles.motion[i].velocity {
+                st.particles.velocity[i] = v;
+            }
+            if let Some(w) = st.particles.motion[i].angular_velocity {
+                st.particles.angular_velocity[i] = w;
+            }
+        }
+        for p in &f.packings {
+            let PackingSpec::Lattice { min, max, radius, radius_spread, solid_fraction, velocity_spread, material } = p;
+            let mat = find(material);
+            let spec = LatticePacking {
+                min: vec3(*min, lf),
+                max: vec3(*max, lf),
+                radius: radius.0 * lf,
+                radius_spread: radius_spread.0,
+                solid_fraction: solid_fraction.0,
+                velocity_spread: velocity_spread.0 * vf,
+            };
+            fill_lattice(&mut st, &spec, mat);
+        }
+        st.probes = f.contact_traces.iter().map(|t| ContactProbe::new(t.a, t.b)).collect();
+        for w in &f.walls {
+            st.walls.push(Wall {
+                name: w.name.clone(),
+                shape: match w.shape {
+                    WallShapeSpec::HalfSpace { normal } => WallShape::HalfSpace { normal: vec3(normal, 1.0).normalize() },
+                    WallShapeSpec::Cuboid { half_extents } => WallShape::Cuboid { half_extents: vec3(half_extents, lf) },
+                },
+                position: vec3(w.position, lf),
+                velocity: vec3(w.velocity, vf),
+                material: find(&w.material),
+                force: Vector3::zeros(),
+                displacement: Vector3::zeros(),
+            });
+        }
+        if st.particles.is_empty() {
+            return Err(self.error_at("particles", 0, "particles".into(), "the scene has no particles (give `particles` or `packings`)".into()));
+        }
+        let mean_r = st.particles.radius.iter().sum::<f64>() / st.particles.len() as f64;
+        st.skin = f.skin.map_or(0.1 * mean_r, |s| s.0 * lf);
+        // The critical step needs the mixed laws: probe with a tiny step first.
+        st.dt = f64::MIN_POSITIVE;
+        let probe = Simulation::new(st.clone(), 1).map_err(|e| self.error_at("materials", 0, "materials".into(), e.to_string()))?;
+        let critical = probe.critical_time_step().smallest();
+        st.dt = match f.time_step {
+            TimeStepSpec::Absolute(dt) => dt.0 * u.factor(Dim::Time),
+            TimeStepSpec::FractionOfCritical(frac) => match critical {
+                Some(c) => frac.0 * c.dt,
+                None => return Err(self.error_at("time_step", 0, "time_step".into(), "FractionOfCritical needs a contact law with a stiffness; give Absolute".into())),
+            },
+        };
+        Simulation::new(st, threads).map_err(|e| {
+            let field = "time_step";
+            self.error_at(field, 0, field.into(), e.to_string())
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const GOOD: &str = r#"(
+    version: 1,
+    materials: [(name: "glass", density: 2800, youngs_modulus: 4.8e10, poisson_ratio: 0.2)],
+    particles: [
+        (radius: 0.01, position: (0, 0, 0), material: "glass"),
+        (radius: 0.01, position: (0.03, 0, 0), velocity: (-1, 0, 0), material: "glass", traced: true),
+    ],
+    time_step: FractionOfCritical(0.1),
+    duration: 1e-3,
+    output_interval: 1e-4,
+)"#;
+
+    fn parse(text: &str) -> Result<Scene, SceneError> {
+        Scene::parse(Path::new("t.ron"), text.to_string())
+    }
+
+    #[test]
+    fn good_scene_builds() {
+        let s = parse(GOOD).unwrap();
+        let sim = s.build(1).unwrap();
+        assert_eq!(sim.state.particles.len(), 2);
+        assert_eq!(s.traced(), vec![1]);
+    }
+
+    #[test]
+    fn thesis_units_convert() {
+        let text = GOOD.replace("version: 1,", "version: 1, units: Thesis,").replace("youngs_modulus: 4.8e10", "youngs_modulus: 94000").replace("density: 2800", "density: 1.5e-3");
+        let m = &parse(&text).unwrap().materials()[0];
+        assert!((m.youngs_modulus - 9.4e10).abs() < 1.0);
+        assert!((m.density - 1500.0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn bad_value_names_line_field_and_value() {
+        let e = parse(&GOOD.replace("poisson_ratio: 0.2", "poisson_ratio: 0.7")).unwrap_err();
+        assert_eq!(e.field, "materials[0].poisson_ratio");
+        assert_eq!(e.position.map(|p| p.0), Some(3));
+        assert!(e.to_string().contains("0.7") && e.to_string().contains("(-1, 0.5)"), "{e}");
+    }
+
+    #[test]
+    fn unknown_field_is_rejected() {
+        let e = parse(&GOOD.replace("duration: 1e-3,", "duration: 1e-3, durration: 2,")).unwrap_err();
+        assert!(e.to_string().contains("durration"), "{e}");
+        assert_eq!(e.position.map(|p| p.0), Some(9));
+    }
+
+    #[test]
+    fn unknown_material_is_located() {
+        let e = parse(&GOOD.replace(r#"velocity: (-1, 0, 0), material: "glass""#, r#"velocity: (-1, 0, 0), material: "glas""#)).unwrap_err();
+        assert_eq!(e.field, "particles[1].material");
+        assert_eq!(e.position.map(|p| p.0), Some(6));
+        assert!(e.message.contains("\"glas\""), "{e}");
+    }
+}
