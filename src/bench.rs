@@ -12,7 +12,7 @@ use nalgebra::Vector3;
 use serde::Serialize;
 
 use crate::dem::material::{HertzModulus, Material, NormalDamping, NormalLawKind, TangentialStiffness};
-use crate::dem::packing::{LatticePacking, fill_lattice};
+use crate::dem::packing::random_dense_packing;
 use crate::dem::timestep::rayleigh_step;
 use crate::dem::{SimError, SimState, Simulation, Wall, WallShape};
 
@@ -29,6 +29,8 @@ pub struct BenchRow {
     pub neighbour_rebuilds: u64,
     /// Whether the final state equals the one-thread run bit for bit.
     pub matches_one_thread: Option<bool>,
+    /// Per-stage timers of the timed steps.
+    pub stages: crate::dem::sim::StepStats,
 }
 
 fn bench_material() -> Vec<Material> {
@@ -54,20 +56,20 @@ fn bench_material() -> Vec<Material> {
     vec![sand, wall]
 }
 
-/// The benchmark's initial state with exactly `n` grains.
+/// The benchmark's initial state: `n` grains in a random dense packing
+/// ([`random_dense_packing`], overlaps ≤ 1 % of r₀) in a box of six rigid walls, at rest.
 pub fn bench_state(n: usize, seed: u64) -> SimState {
     let materials = bench_material();
     let r0 = 0.15e-3;
     let g = materials[0].shear_modulus();
     let dt = 0.1 * rayleigh_step(r0 * 0.9, materials[0].density, g, materials[0].poisson_ratio);
-    let mut spec = LatticePacking { min: Vector3::zeros(), max: Vector3::zeros(), radius: r0, radius_spread: 0.1, solid_fraction: 0.6, velocity_spread: 0.05 };
-    let volume = n as f64 * 4.0 / 3.0 * std::f64::consts::PI * r0.powi(3) * 1.01 / 0.6;
-    let mut side = volume.cbrt();
-    loop {
-        spec.max = Vector3::repeat(side);
-        let mut st = SimState::new(materials.clone(), dt, 0.1 * r0, seed);
-        if fill_lattice(&mut st, &spec, 0) >= n {
-            truncate(&mut st, n);
+    let mut st = SimState::new(materials.clone(), dt, 0.1 * r0, seed);
+    let (x, radii, side, _, _) = random_dense_packing(n, r0, 0.1, 0.6, 0.01, 5000, &mut st.rng);
+    for (x, r) in x.into_iter().zip(radii) {
+        st.particles.push(x, r, materials[0].density, 0);
+    }
+    {
+        {
             let normals = [Vector3::x(), Vector3::y(), Vector3::z()];
             for (k, nrm) in normals.iter().enumerate() {
                 for (low, sign) in [(true, 1.0), (false, -1.0)] {
@@ -82,37 +84,21 @@ pub fn bench_state(n: usize, seed: u64) -> SimState {
                     });
                 }
             }
-            return st;
         }
-        side *= 1.01;
     }
-}
-
-fn truncate(st: &mut SimState, n: usize) {
-    let p = &mut st.particles;
-    p.position.truncate(n);
-    p.velocity.truncate(n);
-    p.orientation.truncate(n);
-    p.angular_velocity.truncate(n);
-    p.rotation.truncate(n);
-    p.radius.truncate(n);
-    p.mass.truncate(n);
-    p.inertia.truncate(n);
-    p.force.truncate(n);
-    p.torque.truncate(n);
-    p.material.truncate(n);
-    p.motion.truncate(n);
-    p.dissipated.truncate(n);
+    st
 }
 
 /// Runs `steps` timed steps (after 20 untimed warm-up steps) for each thread count.
 pub fn run(n: usize, steps: u64, threads: &[usize]) -> Result<Vec<BenchRow>, SimError> {
     let mut rows = vec![];
     let mut reference = None;
+    let initial = bench_state(n, 1);
     for &t in threads {
-        let mut sim = Simulation::new(bench_state(n, 1), t)?;
+        let mut sim = Simulation::new(initial.clone(), t)?;
         sim.run_steps(20)?;
-        let rebuilds = sim.stats().rebuilds;
+        let before = sim.stats().clone();
+        let rebuilds = before.rebuilds;
         let start = Instant::now();
         sim.run_steps(steps)?;
         let wall = start.elapsed().as_secs_f64();
@@ -133,6 +119,15 @@ pub fn run(n: usize, steps: u64, threads: &[usize]) -> Result<Vec<BenchRow>, Sim
             contacts_per_particle: contacts,
             neighbour_rebuilds: sim.stats().rebuilds - rebuilds,
             matches_one_thread: matches,
+            stages: {
+                let s = sim.stats();
+                crate::dem::sim::StepStats {
+                    rebuilds: s.rebuilds - before.rebuilds,
+                    kick_drift_seconds: s.kick_drift_seconds - before.kick_drift_seconds,
+                    neighbour_seconds: s.neighbour_seconds - before.neighbour_seconds,
+                    force_seconds: s.force_seconds - before.force_seconds,
+                }
+            },
         });
     }
     Ok(rows)

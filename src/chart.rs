@@ -11,14 +11,7 @@ use std::path::{Path, PathBuf};
 const FONT: &[u8] = include_bytes!("../assets/fonts/DejaVuSans.ttf");
 
 /// Red, blue, green, orange, purple, black; cycled when a chart has more series.
-const PALETTE: [[u8; 3]; 6] = [
-    [214, 39, 40],
-    [31, 90, 180],
-    [44, 160, 44],
-    [255, 127, 14],
-    [148, 103, 189],
-    [0, 0, 0],
-];
+const PALETTE: [[u8; 3]; 6] = [[214, 39, 40], [31, 90, 180], [44, 160, 44], [255, 127, 14], [148, 103, 189], [0, 0, 0]];
 const WHITE: [u8; 3] = [255, 255, 255];
 const BLACK: [u8; 3] = [0, 0, 0];
 const GRID: [u8; 3] = [222, 222, 222];
@@ -74,10 +67,7 @@ impl Chart {
     ///
     /// Errors name the path `<in-memory>`, as there is no file yet.
     pub fn render_png(&self, width: u32, height: u32) -> Result<Vec<u8>, ChartError> {
-        let fail = |reason| ChartError::Render {
-            path: "<in-memory>".into(),
-            reason,
-        };
+        let fail = |reason| ChartError::Render { path: "<in-memory>".into(), reason };
         let (canvas, _) = self.draw(width, height).map_err(fail)?;
         let mut out = Vec::new();
         let mut encoder = png::Encoder::new(&mut out, width, height);
@@ -97,10 +87,7 @@ impl Chart {
     pub fn write_png(&self, path: &Path) -> Result<(), ChartError> {
         let shown = path.display().to_string();
         let bytes = self.render_png(900, 600).map_err(|e| match e {
-            ChartError::Render { reason, .. } => ChartError::Render {
-                path: shown.clone(),
-                reason,
-            },
+            ChartError::Render { reason, .. } => ChartError::Render { path: shown.clone(), reason },
             other => other,
         })?;
         let mut tmp = path.as_os_str().to_owned();
@@ -112,10 +99,7 @@ impl Chart {
         written.map_err(|source| {
             // Best effort: a stale temp file is harmless, the original error matters more.
             let _ = std::fs::remove_file(&tmp);
-            ChartError::Io {
-                path: shown,
-                source,
-            }
+            ChartError::Io { path: shown, source }
         })
     }
 
@@ -126,10 +110,7 @@ impl Chart {
         }
         let all = self.series.iter().flat_map(|s| &s.points);
         let pts: Vec<_> = all.filter(|p| finite(p)).collect();
-        let (xr, yr) = (
-            extent(pts.iter().map(|p| p.0)),
-            extent(pts.iter().map(|p| p.1)),
-        );
+        let (xr, yr) = (extent(pts.iter().map(|p| p.0)), extent(pts.iter().map(|p| p.1)));
         let (Some(xr), Some(yr)) = (xr, yr) else {
             return Err("no finite data points to plot".into());
         };
@@ -161,11 +142,7 @@ impl Chart {
         if right - left < 40 || bottom - top < 40 {
             return Err(format!("{width}x{height} px leaves no room for the plot"));
         }
-        let f = Frame {
-            rect: [left, top, right, bottom],
-            x: (xt[0], xt[xt.len() - 1]),
-            y: (yt[0], yt[yt.len() - 1]),
-        };
+        let f = Frame { rect: [left, top, right, bottom], x: (xt[0], xt[xt.len() - 1]), y: (yt[0], yt[yt.len() - 1]) };
         let mut canvas = Canvas::new(width as usize, height as usize, s);
         let cols: Vec<i64> = xt.iter().map(|&t| f.map(t, 0.0).0.floor() as i64).collect();
         let rows: Vec<i64> = yt.iter().map(|&t| f.map(0.0, t).1.floor() as i64).collect();
@@ -225,9 +202,7 @@ impl Chart {
         // Top-left is preferred; another inner corner wins only if it covers fewer curve pixels,
         // so e.g. a decaying time series, which starts top-left, is not hidden.
         let (xs, ys) = ([left + m, right - m - lw], [top + m, bottom - m - lh]);
-        let corners = ys
-            .into_iter()
-            .flat_map(|y| xs.map(|x| [x, y, x + lw, y + lh]));
+        let corners = ys.into_iter().flat_map(|y| xs.map(|x| [x, y, x + lw, y + lh]));
         let best = corners.min_by_key(|&r| canvas.ink(r));
         let Some(rect @ [x0, y0, ..]) = best.filter(|_| !entries.is_empty()) else {
             return;
@@ -275,10 +250,7 @@ impl Frame {
         let [left, top, right, bottom] = self.rect.map(|v| v as f64);
         let tx = (x - self.x.0) / (self.x.1 - self.x.0);
         let ty = (y - self.y.0) / (self.y.1 - self.y.0);
-        (
-            left + 0.5 + tx * (right - left),
-            bottom + 0.5 - ty * (bottom - top),
-        )
+        (left + 0.5 + tx * (right - left), bottom + 0.5 - ty * (bottom - top))
     }
 }
 
@@ -312,9 +284,7 @@ fn axis((min, max): (f64, f64), max_steps: i64) -> Result<(Vec<f64>, Vec<String>
     };
     let step = m * 10f64.powi(exp);
     let (i_lo, i_hi) = bounds(step);
-    let ticks: Vec<f64> = (0..=(i_hi - i_lo) as i64)
-        .map(|k| (i_lo + k as f64) * step)
-        .collect();
+    let ticks: Vec<f64> = (0..=(i_hi - i_lo) as i64).map(|k| (i_lo + k as f64) * step).collect();
     let top = ticks.iter().fold(0.0f64, |a, t| a.max(t.abs()));
     let sci = top > 0.0 && !(1e-3..1e5).contains(&top);
     let labels = ticks.iter().map(|&t| format_tick(t, exp, sci)).collect();
@@ -355,13 +325,7 @@ struct Canvas {
 impl Canvas {
     fn new(w: usize, h: usize, scale: f32) -> Canvas {
         let (px, mask) = (vec![WHITE; w * h], vec![0.0; w * h]);
-        Canvas {
-            w,
-            h,
-            px,
-            mask,
-            scale,
-        }
+        Canvas { w, h, px, mask, scale }
     }
 
     fn index(&self, x: i64, y: i64) -> Option<usize> {
@@ -398,13 +362,8 @@ impl Canvas {
 
     /// Counts pixels darker than the grid, i.e. curve pixels, in a half-open rectangle.
     fn ink(&self, [x0, y0, x1, y1]: [i64; 4]) -> usize {
-        let dark = |x, y| {
-            self.index(x, y)
-                .is_some_and(|i| self.px[i].iter().any(|&c| c < 180))
-        };
-        (y0..y1)
-            .map(|y| (x0..x1).filter(|&x| dark(x, y)).count())
-            .sum()
+        let dark = |x, y| self.index(x, y).is_some_and(|i| self.px[i].iter().any(|&c| c < 180));
+        (y0..y1).map(|y| (x0..x1).filter(|&x| dark(x, y)).count()).sum()
     }
 
     /// Strokes a polyline into the mask; dashes are measured along its length, so dense data
@@ -413,10 +372,7 @@ impl Canvas {
         let s = f64::from(self.scale);
         let (r, on, off) = (1.1 * s, 10.0 * s, 6.0 * s);
         // A lone point (or a run of one repeated point) has no length to draw: mark it with a dot.
-        let length: f64 = pts
-            .windows(2)
-            .map(|w| (w[1].0 - w[0].0).hypot(w[1].1 - w[0].1))
-            .sum();
+        let length: f64 = pts.windows(2).map(|w| (w[1].0 - w[0].0).hypot(w[1].1 - w[0].1)).sum();
         if let (Some(&p), true) = (pts.first(), length == 0.0) {
             self.segment(p, p, 2.5 * r);
         }
@@ -548,18 +504,9 @@ mod tests {
 
     fn chart(series: Vec<(Vec<(f64, f64)>, bool)>) -> Chart {
         let series = series.into_iter();
-        let series = series.map(|(points, dashed)| Series {
-            label: "s".into(),
-            points,
-            dashed,
-        });
+        let series = series.map(|(points, dashed)| Series { label: "s".into(), points, dashed });
         let (title, x_label, y_label) = ("t".into(), "x".into(), "y".into());
-        Chart {
-            title,
-            x_label,
-            y_label,
-            series: series.collect(),
-        }
+        Chart { title, x_label, y_label, series: series.collect() }
     }
 
     fn decode(bytes: &[u8]) -> (u32, u32, Vec<u8>) {
@@ -581,10 +528,7 @@ mod tests {
 
     #[test]
     fn series_colour_lies_on_its_line() {
-        let c = chart(vec![
-            (vec![(0.0, 0.0), (1.0, 1.0)], false),
-            (vec![(0.0, 1.0), (1.0, 0.0)], true),
-        ]);
+        let c = chart(vec![(vec![(0.0, 0.0), (1.0, 1.0)], false), (vec![(0.0, 1.0), (1.0, 0.0)], true)]);
         let (_, frame) = c.draw(900, 600).unwrap();
         let (_, _, rgb) = decode(&c.render_png(900, 600).unwrap());
         let at = |x: f64, y: f64| {
@@ -595,9 +539,7 @@ mod tests {
         // Rising solid line, away from the crossing and the legend.
         assert_eq!(at(0.7, 0.7), PALETTE[0]);
         // Falling dashed line: some samples along it lie in a dash, some in a gap.
-        let along: Vec<_> = (0..200)
-            .map(|k| at(0.55 + k as f64 * 0.002, 0.45 - k as f64 * 0.002))
-            .collect();
+        let along: Vec<_> = (0..200).map(|k| at(0.55 + k as f64 * 0.002, 0.45 - k as f64 * 0.002)).collect();
         assert!(along.contains(&PALETTE[1]));
         assert!(along.iter().any(|&p| p != PALETTE[1]));
     }
@@ -614,19 +556,12 @@ mod tests {
             }
         }
         let one = chart(vec![(vec![(0.0, 1.0)], false)]);
-        assert!(matches!(
-            one.render_png(199, 600),
-            Err(ChartError::Render { .. })
-        ));
+        assert!(matches!(one.render_png(199, 600), Err(ChartError::Render { .. })));
     }
 
     #[test]
     fn degenerate_and_extreme_ranges_render() {
-        for pts in [
-            vec![(2.0, 3.0), (2.0, 3.0)],
-            vec![(0.0, 0.0)],
-            vec![(-1e-300, 5.0), (1e-300, 5.0)],
-        ] {
+        for pts in [vec![(2.0, 3.0), (2.0, 3.0)], vec![(0.0, 0.0)], vec![(-1e-300, 5.0), (1e-300, 5.0)]] {
             let bytes = chart(vec![(pts, false)]).render_png(300, 200).unwrap();
             let (w, h, _) = decode(&bytes);
             assert_eq!((w, h), (300, 200));
@@ -638,10 +573,7 @@ mod tests {
     #[test]
     fn ticks_use_nice_steps_and_compact_labels() {
         let a = axis((0.0, 1.5e-4), 8).unwrap().1;
-        assert!(
-            a.contains(&"1e-4".into()) && a.contains(&"1.2e-4".into()),
-            "{a:?}"
-        );
+        assert!(a.contains(&"1e-4".into()) && a.contains(&"1.2e-4".into()), "{a:?}");
         let b = axis((0.0, 1.0), 8).unwrap().1;
         assert_eq!(b, ["0", "0.2", "0.4", "0.6", "0.8", "1.0", "1.2"]);
         let c = axis((-250.0, 2.5e5), 6).unwrap().1;
@@ -653,9 +585,7 @@ mod tests {
         let dir = std::env::temp_dir().join(format!("chart-test-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let path = dir.join("c.png");
-        chart(vec![(vec![(0.0, 1.0), (1.0, 2.0)], false)])
-            .write_png(&path)
-            .unwrap();
+        chart(vec![(vec![(0.0, 1.0), (1.0, 2.0)], false)]).write_png(&path).unwrap();
         assert!(path.exists() && !dir.join("c.png.tmp").exists());
         assert_eq!(decode(&std::fs::read(&path).unwrap()).0, 900);
         let err = chart(vec![]).write_png(&path).unwrap_err();

@@ -30,9 +30,7 @@ enum Command {
         quiet: bool,
     },
     /// Parse a scene, build its state and print the time step and its critical limits.
-    Check {
-        scene: PathBuf,
-    },
+    Check { scene: PathBuf },
     /// Throughput benchmark: particle-steps per second of a dense packing.
     Bench {
         /// Particle counts.
@@ -86,14 +84,29 @@ fn run(cli: Cli) -> Result<()> {
             Ok(())
         }
         Command::Bench { sizes, steps, threads, json } => {
-            println!("{:>8} {:>7} {:>7} {:>10} {:>16} {:>9} {:>9} {:>10}", "N", "threads", "steps", "wall [s]", "particle-steps/s", "contacts", "rebuilds", "bitwise=1T");
+            println!(
+                "{:>8} {:>7} {:>7} {:>10} {:>16} {:>9} {:>9} {:>10}",
+                "N", "threads", "steps", "wall [s]", "particle-steps/s", "contacts", "rebuilds", "bitwise=1T"
+            );
             let mut all = vec![];
             for n in sizes {
                 for row in shearlab::bench::run(n, steps, &threads).with_context(|| format!("benchmark at N = {n}"))? {
                     let same = row.matches_one_thread.map_or("-".to_string(), |b| if b { "yes".into() } else { "NO".into() });
                     println!(
                         "{:>8} {:>7} {:>7} {:>10.3} {:>16.3e} {:>9.2} {:>9} {:>10}",
-                        row.particles, row.threads, row.steps, row.wall_seconds, row.particle_steps_per_second, row.contacts_per_particle, row.neighbour_rebuilds, same
+                        row.particles,
+                        row.threads,
+                        row.steps,
+                        row.wall_seconds,
+                        row.particle_steps_per_second,
+                        row.contacts_per_particle,
+                        row.neighbour_rebuilds,
+                        same
+                    );
+                    let st = &row.stages;
+                    eprintln!(
+                        "         stages [s]: kick-drift {:.3}  neighbours {:.3}  forces+kick {:.3}",
+                        st.kick_drift_seconds, st.neighbour_seconds, st.force_seconds
                     );
                     all.push(row);
                 }

@@ -25,8 +25,17 @@ pub const TRACE_HEADER: &str = "t,id,x,y,z,vx,vy,vz,wx,wy,wz,fx,fy,fz,tx,ty,tz";
 /// (m), |u_t| the tangential spring (m), |m| the rolling moment (N·m), |Σ Δϕ_r| the relative
 /// rolling angle (rad), |ϕ_r| the rolling spring (rad); then the flags sliding and
 /// rolling_plastic (0/1).
-pub const CONTACT_COLUMNS: [&str; 9] =
-    ["t", "overlap", "normal_force", "tangential_force", "tangential_displacement", "tangential_spring", "rolling_moment", "rolling_angle", "rolling_spring"];
+pub const CONTACT_COLUMNS: [&str; 9] = [
+    "t",
+    "overlap",
+    "normal_force",
+    "tangential_force",
+    "tangential_displacement",
+    "tangential_spring",
+    "rolling_moment",
+    "rolling_angle",
+    "rolling_spring",
+];
 
 /// Writes `bytes` to `path` atomically: a temporary sibling, synced, then renamed.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> io::Result<()> {
@@ -213,7 +222,14 @@ impl RunOutputs {
     }
 
     /// Closes the streams, draws the scene's charts and writes `summary.json` last.
-    pub fn finish(self, scene: &Scene, sim: &Simulation, wall_seconds: f64, threads: usize, error: Option<String>) -> io::Result<RunSummary> {
+    pub fn finish(
+        self,
+        scene: &Scene,
+        sim: &Simulation,
+        wall_seconds: f64,
+        threads: usize,
+        error: Option<String>,
+    ) -> io::Result<RunSummary> {
         let mut outputs = vec!["timeseries.csv".to_string()];
         self.timeseries.finish()?;
         if let Some(t) = self.trace {

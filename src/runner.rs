@@ -156,7 +156,13 @@ fn publish_status(sim: Res<DemSimulation>, mut status: ResMut<DemStatus>) {
     status.contacts = st.contact_count().0;
 }
 
-fn write_outputs(sim: Res<DemSimulation>, mut clock: ResMut<DemClock>, mut rec: ResMut<DemRecorder>, mut status: ResMut<DemStatus>, mut exit: MessageWriter<AppExit>) {
+fn write_outputs(
+    sim: Res<DemSimulation>,
+    mut clock: ResMut<DemClock>,
+    mut rec: ResMut<DemRecorder>,
+    mut status: ResMut<DemStatus>,
+    mut exit: MessageWriter<AppExit>,
+) {
     if status.finished {
         return;
     }
@@ -227,8 +233,20 @@ pub fn headless_app(scene: &Scene, out: &Path, threads: usize, progress: bool) -
         .insert_resource(Time::<Fixed>::from_duration(tick))
         .insert_resource(TimeUpdateStrategy::ManualDuration(tick))
         .add_plugins(DemPlugin)
-        .insert_resource(DemClock { end_time: scene.duration(), output_interval: scene.output_interval(), next_output: 0.0, last_output_step: None, budget: 0 })
-        .insert_resource(DemRecorder { scene: scene.clone(), outputs: Some(outputs), threads, started: Instant::now(), progress: progress.then(Instant::now) })
+        .insert_resource(DemClock {
+            end_time: scene.duration(),
+            output_interval: scene.output_interval(),
+            next_output: 0.0,
+            last_output_step: None,
+            budget: 0,
+        })
+        .insert_resource(DemRecorder {
+            scene: scene.clone(),
+            outputs: Some(outputs),
+            threads,
+            started: Instant::now(),
+            progress: progress.then(Instant::now),
+        })
         .insert_resource(DemSimulation(sim));
     app.finish();
     app.cleanup();

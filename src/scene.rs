@@ -428,7 +428,12 @@ pub fn text_hash(text: &str) -> String {
 impl Scene {
     /// Reads and parses a scene file.
     pub fn load(path: &Path) -> Result<Scene, SceneError> {
-        let text = std::fs::read_to_string(path).map_err(|e| SceneError { file: path.into(), position: None, field: String::new(), message: format!("cannot read: {e}") })?;
+        let text = std::fs::read_to_string(path).map_err(|e| SceneError {
+            file: path.into(),
+            position: None,
+            field: String::new(),
+            message: format!("cannot read: {e}"),
+        })?;
         Self::parse(path, text)
     }
 
@@ -437,13 +442,18 @@ impl Scene {
         let err = |position, field: String, message: String| SceneError { file: path.into(), position, field, message };
         // `implicit_some`: optional fields are written as plain values, `linear_stiffness: 3580`.
         let options = ron::Options::default().with_default_extension(ron::extensions::Extensions::IMPLICIT_SOME);
-        let mut de = ron::Deserializer::from_str_with_options(&text, &options).map_err(|e| err(Some((e.span.start.line, e.span.start.col)), String::new(), e.code.to_string()))?;
+        let mut de = ron::Deserializer::from_str_with_options(&text, &options)
+            .map_err(|e| err(Some((e.span.start.line, e.span.start.col)), String::new(), e.code.to_string()))?;
         let file: SceneFile = match serde_path_to_error::deserialize(&mut de) {
             Ok(f) => f,
             Err(e) => {
                 let field = e.path().to_string();
                 let spanned = de.span_error(e.into_inner());
-                return Err(err(Some((spanned.span.start.line, spanned.span.start.col)), if field == "." { String::new() } else { field }, spanned.code.to_string()));
+                return Err(err(
+                    Some((spanned.span.start.line, spanned.span.start.col)),
+                    if field == "." { String::new() } else { field },
+                    spanned.code.to_string(),
+                ));
             }
         };
         if let Err(e) = de.end() {
@@ -508,7 +518,12 @@ impl Scene {
                 }
             }
             if m.normal_law == NormalLawKind::Linear && m.linear_stiffness.is_none() && !m.rigid {
-                return Err(self.error_at("name", k, format!("materials[{k}].linear_stiffness"), "the linear normal law needs linear_stiffness".into()));
+                return Err(self.error_at(
+                    "name",
+                    k,
+                    format!("materials[{k}].linear_stiffness"),
+                    "the linear normal law needs linear_stiffness".into(),
+                ));
             }
         }
         let mut occurrence = 0;
@@ -516,7 +531,12 @@ impl Scene {
             self.material_index(&p.material, "material", occurrence, format!("particles[{k}].material"))?;
             occurrence += 1;
             if p.fixed && (p.prescribed_velocity.is_some() || p.prescribed_angular_velocity.is_some()) {
-                return Err(self.error_at("fixed", 0, format!("particles[{k}].fixed"), "a fixed particle cannot also have a prescribed velocity".into()));
+                return Err(self.error_at(
+                    "fixed",
+                    0,
+                    format!("particles[{k}].fixed"),
+                    "a fixed particle cannot also have a prescribed velocity".into(),
+                ));
             }
         }
         for (k, p) in f.packings.iter().enumerate() {
@@ -524,7 +544,12 @@ impl Scene {
             self.material_index(material, "material", occurrence, format!("packings[{k}].material"))?;
             occurrence += 1;
             if !(max.0 > min.0 && max.1 > min.1 && max.2 > min.2) {
-                return Err(self.error_at("max", k, format!("packings[{k}].max"), format!("{max:?} must exceed min {min:?} in every coordinate")));
+                return Err(self.error_at(
+                    "max",
+                    k,
+                    format!("packings[{k}].max"),
+                    format!("{max:?} must exceed min {min:?} in every coordinate"),
+                ));
             }
         }
         for (k, w) in f.walls.iter().enumerate() {
@@ -540,7 +565,12 @@ impl Scene {
         for (k, t) in f.contact_traces.iter().enumerate() {
             for (key, idx) in [("a", t.a), ("b", t.b)] {
                 if idx >= n {
-                    return Err(self.error_at(key, k, format!("contact_traces[{k}].{key}"), format!("{idx}: only {n} particles are listed")));
+                    return Err(self.error_at(
+                        key,
+                        k,
+                        format!("contact_traces[{k}].{key}"),
+                        format!("{idx}: only {n} particles are listed"),
+                    ));
                 }
             }
             if t.a == t.b {
@@ -552,14 +582,29 @@ impl Scene {
                 return Err(self.error_at("file", k, format!("charts[{k}]"), "charts plot contact traces, and there are none".into()));
             }
             if let Some(&bad) = c.traces.iter().chain(&c.dashed).find(|&&t| t >= f.contact_traces.len()) {
-                return Err(self.error_at("traces", k, format!("charts[{k}].traces"), format!("{bad}: only {} contact traces", f.contact_traces.len())));
+                return Err(self.error_at(
+                    "traces",
+                    k,
+                    format!("charts[{k}].traces"),
+                    format!("{bad}: only {} contact traces", f.contact_traces.len()),
+                ));
             }
             if !c.file.ends_with(".png") || c.file.contains('/') {
-                return Err(self.error_at("file", k, format!("charts[{k}].file"), format!("\"{}\" must be a plain file name ending in .png", c.file)));
+                return Err(self.error_at(
+                    "file",
+                    k,
+                    format!("charts[{k}].file"),
+                    format!("\"{}\" must be a plain file name ending in .png", c.file),
+                ));
             }
         }
         if f.output_interval.0 > f.duration.0 {
-            return Err(self.error_at("output_interval", 0, "output_interval".into(), format!("{} exceeds the duration {}", f.output_interval.0, f.duration.0)));
+            return Err(self.error_at(
+                "output_interval",
+                0,
+                "output_interval".into(),
+                format!("{} exceeds the duration {}", f.output_interval.0, f.duration.0),
+            ));
         }
         Ok(())
     }
@@ -632,7 +677,10 @@ impl Scene {
             st.particles.motion[i] = if p.fixed {
                 Motion::FIXED
             } else {
-                Motion { velocity: p.prescribed_velocity.map(|v| vec3(v, vf)), angular_velocity: p.prescribed_angular_velocity.map(|w| vec3(w, wf)) }
+                Motion {
+                    velocity: p.prescribed_velocity.map(|v| vec3(v, vf)),
+                    angular_velocity: p.prescribed_angular_velocity.map(|w| vec3(w, wf)),
+                }
             };
             if let Some(v) = st.particles.motion[i].velocity {
                 st.particles.velocity[i] = v;
@@ -670,7 +718,12 @@ impl Scene {
             });
         }
         if st.particles.is_empty() {
-            return Err(self.error_at("particles", 0, "particles".into(), "the scene has no particles (give `particles` or `packings`)".into()));
+            return Err(self.error_at(
+                "particles",
+                0,
+                "particles".into(),
+                "the scene has no particles (give `particles` or `packings`)".into(),
+            ));
         }
         let mean_r = st.particles.radius.iter().sum::<f64>() / st.particles.len() as f64;
         st.skin = f.skin.map_or(0.1 * mean_r, |s| s.0 * lf);
@@ -682,7 +735,14 @@ impl Scene {
             TimeStepSpec::Absolute(dt) => dt.0 * u.factor(Dim::Time),
             TimeStepSpec::FractionOfCritical(frac) => match critical {
                 Some(c) => frac.0 * c.dt,
-                None => return Err(self.error_at("time_step", 0, "time_step".into(), "FractionOfCritical needs a contact law with a stiffness; give Absolute".into())),
+                None => {
+                    return Err(self.error_at(
+                        "time_step",
+                        0,
+                        "time_step".into(),
+                        "FractionOfCritical needs a contact law with a stiffness; give Absolute".into(),
+                    ));
+                }
             },
         };
         Simulation::new(st, threads).map_err(|e| {
@@ -722,7 +782,10 @@ mod tests {
 
     #[test]
     fn thesis_units_convert() {
-        let text = GOOD.replace("version: 1,", "version: 1, units: Thesis,").replace("youngs_modulus: 4.8e10", "youngs_modulus: 94000").replace("density: 2800", "density: 1.5e-3");
+        let text = GOOD
+            .replace("version: 1,", "version: 1, units: Thesis,")
+            .replace("youngs_modulus: 4.8e10", "youngs_modulus: 94000")
+            .replace("density: 2800", "density: 1.5e-3");
         let m = &parse(&text).unwrap().materials()[0];
         assert!((m.youngs_modulus - 9.4e10).abs() < 1.0);
         assert!((m.density - 1500.0).abs() < 1e-9);
@@ -745,7 +808,8 @@ mod tests {
 
     #[test]
     fn unknown_material_is_located() {
-        let e = parse(&GOOD.replace(r#"velocity: (-1, 0, 0), material: "glass""#, r#"velocity: (-1, 0, 0), material: "glas""#)).unwrap_err();
+        let e =
+            parse(&GOOD.replace(r#"velocity: (-1, 0, 0), material: "glass""#, r#"velocity: (-1, 0, 0), material: "glas""#)).unwrap_err();
         assert_eq!(e.field, "particles[1].material");
         assert_eq!(e.position.map(|p| p.0), Some(6));
         assert!(e.message.contains("\"glas\""), "{e}");

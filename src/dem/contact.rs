@@ -93,7 +93,7 @@ pub struct ContactResponse {
 
 /// Applies the normal, tangential and rolling laws to one touching contact and advances its
 /// history by `dt` (s; 0 evaluates without advancing).
-#[inline]
+#[inline(always)]
 pub fn evaluate(p: &PairParams, k: &ContactKinematics, st: &mut ContactState, dt: f64) -> ContactResponse {
     let n = k.n;
     // δ̇ = (v_i − v_j)·n: the rotational terms of v_c are perpendicular to n.

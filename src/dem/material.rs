@@ -230,12 +230,20 @@ pub fn mix(a: &Material, b: &Material) -> Result<PairParams, MaterialError> {
     let damping = |m: &Material| m.normal_damping;
     let mixed_damping = match (damping(a), damping(b)) {
         (NormalDamping::None, NormalDamping::None) => NormalDamping::None,
-        (NormalDamping::Coefficient(x), NormalDamping::Coefficient(y)) => {
-            NormalDamping::Coefficient(if a.rigid { y } else if b.rigid { x } else { geometric_mean(x, y) })
-        }
-        (NormalDamping::Restitution(x), NormalDamping::Restitution(y)) => {
-            NormalDamping::Restitution(if a.rigid { y } else if b.rigid { x } else { geometric_mean(x, y) })
-        }
+        (NormalDamping::Coefficient(x), NormalDamping::Coefficient(y)) => NormalDamping::Coefficient(if a.rigid {
+            y
+        } else if b.rigid {
+            x
+        } else {
+            geometric_mean(x, y)
+        }),
+        (NormalDamping::Restitution(x), NormalDamping::Restitution(y)) => NormalDamping::Restitution(if a.rigid {
+            y
+        } else if b.rigid {
+            x
+        } else {
+            geometric_mean(x, y)
+        }),
         // A rigid partner with no damping of its own takes the grain's.
         (d, NormalDamping::None) if b.rigid => d,
         (NormalDamping::None, d) if a.rigid => d,
@@ -272,28 +280,32 @@ pub fn mix(a: &Material, b: &Material) -> Result<PairParams, MaterialError> {
         }
     };
     let tangential = match (a.tangential_stiffness, b.tangential_stiffness) {
-        (TangentialStiffness::Constant(x), TangentialStiffness::Constant(y)) => {
-            PairTangential::Constant(pair_stiffness(a, x, b, y))
-        }
+        (TangentialStiffness::Constant(x), TangentialStiffness::Constant(y)) => PairTangential::Constant(pair_stiffness(a, x, b, y)),
         (TangentialStiffness::Mindlin, TangentialStiffness::Mindlin) => {
-            let cg = |m: &Material| if m.rigid { 0.0 } else { (2.0 - m.poisson_ratio) / m.shear_modulus() };
+            let cg = |m: &Material| {
+                if m.rigid { 0.0 } else { (2.0 - m.poisson_ratio) / m.shear_modulus() }
+            };
             PairTangential::Mindlin { g_star: 1.0 / (cg(a) + cg(b)) }
         }
         (t, _) if b.rigid => match t {
             TangentialStiffness::Constant(x) => PairTangential::Constant(x),
-            TangentialStiffness::Mindlin => {
-                PairTangential::Mindlin { g_star: a.shear_modulus() / (2.0 - a.poisson_ratio) }
-            }
+            TangentialStiffness::Mindlin => PairTangential::Mindlin { g_star: a.shear_modulus() / (2.0 - a.poisson_ratio) },
         },
         (_, t) if a.rigid => match t {
             TangentialStiffness::Constant(y) => PairTangential::Constant(y),
-            TangentialStiffness::Mindlin => {
-                PairTangential::Mindlin { g_star: b.shear_modulus() / (2.0 - b.poisson_ratio) }
-            }
+            TangentialStiffness::Mindlin => PairTangential::Mindlin { g_star: b.shear_modulus() / (2.0 - b.poisson_ratio) },
         },
         _ => return Err(incompatible("tangential stiffness models")),
     };
-    let pick = |x: f64, y: f64| if a.rigid { y } else if b.rigid { x } else { geometric_mean(x, y) };
+    let pick = |x: f64, y: f64| {
+        if a.rigid {
+            y
+        } else if b.rigid {
+            x
+        } else {
+            geometric_mean(x, y)
+        }
+    };
     let rolling_shape = pick(a.rolling_shape, b.rolling_shape);
     let rolling_stiffness = match (rolling_shape > 0.0, k_lin) {
         (false, _) => 0.0,

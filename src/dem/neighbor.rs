@@ -121,7 +121,13 @@ impl CellGrid {
 
     /// All candidate pairs, sorted by (i, j). `pool` parallelises the search; the result does
     /// not depend on it.
-    pub fn candidate_pairs(&self, positions: &[Vector3<f64>], radii: &[f64], skin: f64, pool: Option<&rayon::ThreadPool>) -> Vec<(u32, u32)> {
+    pub fn candidate_pairs(
+        &self,
+        positions: &[Vector3<f64>],
+        radii: &[f64],
+        skin: f64,
+        pool: Option<&rayon::ThreadPool>,
+    ) -> Vec<(u32, u32)> {
         let n = positions.len();
         match pool {
             None => {

@@ -63,3 +63,68 @@ pub fn fill_lattice(state: &mut SimState, spec: &LatticePacking, material: u16) 
     }
     state.particles.len() - before
 }
+
+/// A random dense packing by collective rearrangement: `n` spheres of radii uniform in
+/// r₀(1 ± spread) are dropped at random into the cube [0, side]³ sized for solid fraction φ,
+/// then every overlapping pair is pushed apart by its overlap (half to each, Jacobi sweeps
+/// through the cell grid) until no overlap exceeds `tolerance` × r₀ or `max_sweeps` is
+/// reached. Below random close packing (φ ≈ 0.64) this converges to a disordered packing
+/// whose near-contacts keep small overlaps: a pre-stressed contact network. Returns
+/// (centres, radii, side, largest remaining overlap / r₀, sweeps).
+pub fn random_dense_packing(
+    n: usize,
+    r0: f64,
+    spread: f64,
+    solid_fraction: f64,
+    tolerance: f64,
+    max_sweeps: usize,
+    rng: &mut super::rng::Rng,
+) -> (Vec<Vector3<f64>>, Vec<f64>, f64, f64, usize) {
+    use super::neighbor::CellGrid;
+    let radii: Vec<f64> = (0..n).map(|_| r0 * (1.0 + spread * (2.0 * rng.uniform() - 1.0))).collect();
+    let volume: f64 = radii.iter().map(|r| 4.0 / 3.0 * std::f64::consts::PI * r.powi(3)).sum::<f64>() / solid_fraction;
+    let side = volume.cbrt();
+    let mut x: Vec<Vector3<f64>> =
+        radii.iter().map(|&r| Vector3::new(rng.range(r, side - r), rng.range(r, side - r), rng.range(r, side - r))).collect();
+    let r_max = radii.iter().cloned().fold(0.0, f64::max);
+    let mut grid = CellGrid::default();
+    let mut push = vec![Vector3::zeros(); n];
+    let mut worst = f64::INFINITY;
+    let mut sweeps = 0;
+    while sweeps < max_sweeps {
+        sweeps += 1;
+        grid.rebuild(&x, 2.0 * r_max);
+        worst = 0.0f64;
+        push.fill(Vector3::zeros());
+        for (i, j) in grid.candidate_pairs(&x, &radii, 0.0, None) {
+            let (i, j) = (i as usize, j as usize);
+            let d = x[j] - x[i];
+            let dist = d.norm().max(1e-12 * r0);
+            let overlap = radii[i] + radii[j] - dist;
+            worst = worst.max(overlap);
+            let shift = d / dist * (0.5 * overlap);
+            push[i] -= shift;
+            push[j] += shift;
+        }
+        worst /= r0;
+        if worst <= tolerance {
+            break;
+        }
+        for i in 0..n {
+            // Half the summed push: a grain squeezed from all sides must not overshoot.
+            x[i] += push[i] * 0.5;
+            for a in 0..3 {
+                x[i][a] = x[i][a].clamp(radii[i], side - radii[i]);
+            }
+        }
+    }
+    // Number grains in space order (z, then y, then x slabs of one diameter), so grains that
+    // touch are near in memory, as in the lattice packing.
+    let h = 2.0 * r0;
+    let key = |p: &Vector3<f64>| ((p.z / h) as u64, (p.y / h) as u64, (p.x / h) as u64);
+    let mut order: Vec<usize> = (0..n).collect();
+    order.sort_by(|&a, &b| key(&x[a]).cmp(&key(&x[b])).then(a.cmp(&b)));
+    let x = order.iter().map(|&i| x[i]).collect();
+    let radii = order.iter().map(|&i| radii[i]).collect();
+    (x, radii, side, worst, sweeps)
+}

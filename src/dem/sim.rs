@@ -16,9 +16,13 @@
 //!    [`ENERGY_GROWTH_FACTOR`] × all energy ever supplied, stops the run with an error naming
 //!    the step and the particle.
 //!
-//! Determinism: every reduction runs over fixed chunks in a fixed order, and forces on a
-//! particle are summed in contact-list order on one thread or many, so results are bitwise
-//! identical for any thread count.
+//! Determinism: every reduction runs over fixed chunks in a fixed order, and every grain sums
+//! its forces in one canonical order (body force, its pairs as i in list order, its pairs as j
+//! in list order, its walls), on one thread or many: results are bitwise identical for any
+//! thread count. The two force passes make that possible without locks: pass 1 walks the
+//! list (sorted by i) per chunk of grains and parks each pair's j side; pass 2 adds them.
+
+use std::time::Instant;
 
 use nalgebra::{UnitQuaternion, Vector3};
 use rayon::prelude::*;
@@ -35,8 +39,9 @@ use super::walls::{Wall, WallColliders};
 
 /// Contacts per task in the force loop, and per partial sum of the energy reductions.
 pub const PAIR_CHUNK: usize = 1024;
+
 /// Particles per task in the integration loops, and per partial sum.
-pub const PARTICLE_CHUNK: usize = 1024;
+pub const PARTICLE_CHUNK: usize = 256;
 /// The guard's threshold on the energy balance. The residual
 /// R = (kinetic + elastic − gravity work + dissipated) − (initial + external work)
 /// is zero in exact arithmetic; it may not exceed this multiple of the energy the run was
@@ -198,14 +203,46 @@ pub enum SimError {
     EnergyGrowth { step: u64, time: f64, particle: usize, energy: f64, supplied: f64, factor: f64, dt: f64 },
 }
 
-/// Per-pair result of the parallel force pass, gathered per particle afterwards.
+/// What one grain pair gives each side.
 #[derive(Debug, Clone, Copy, Default)]
 struct PairOut {
-    touching: bool,
     force_i: Vector3<f64>,
     torque_i: Vector3<f64>,
     torque_j: Vector3<f64>,
     friction: f64,
+}
+
+/// The j side of one pair, parked between the two force passes.
+#[derive(Debug, Clone, Copy, Default)]
+struct JOut {
+    force: Vector3<f64>,
+    torque: Vector3<f64>,
+    friction: f64,
+}
+
+/// Hands out disjoint mutable sub-slices of one slice to parallel tasks.
+struct DisjointSlices<T> {
+    ptr: *mut T,
+    len: usize,
+}
+
+// SAFETY: the wrapper only hands out ranges the caller promises are disjoint (see `range`).
+unsafe impl<T: Send> Send for DisjointSlices<T> {}
+unsafe impl<T: Send> Sync for DisjointSlices<T> {}
+
+impl<T> DisjointSlices<T> {
+    fn new(s: &mut [T]) -> Self {
+        Self { ptr: s.as_mut_ptr(), len: s.len() }
+    }
+
+    /// # Safety
+    /// No two live ranges may overlap, and the source slice must outlive them.
+    #[allow(clippy::mut_from_ref)]
+    unsafe fn range(&self, a: usize, b: usize) -> &mut [T] {
+        assert!(a <= b && b <= self.len);
+        // SAFETY: in bounds by the assert; disjointness is the caller's contract.
+        unsafe { std::slice::from_raw_parts_mut(self.ptr.add(a), b - a) }
+    }
 }
 
 /// Partial sums of one chunk of contacts.
@@ -224,11 +261,16 @@ impl ContactSums {
     }
 }
 
-/// Counters a profiler or the benchmark reads.
+/// Counters and per-stage wall-clock timers (s, cumulative) a profiler or the benchmark
+/// reads. Timing never feeds back into the physics.
 #[derive(Debug, Clone, Default, Serialize)]
 pub struct StepStats {
     /// Neighbour-list rebuilds so far.
     pub rebuilds: u64,
+    pub kick_drift_seconds: f64,
+    pub neighbour_seconds: f64,
+    /// Both force passes (pairs and walls) and the closing kick.
+    pub force_seconds: f64,
 }
 
 /// Scratch data of a running simulation: rebuilt from the state, never saved.
@@ -245,10 +287,17 @@ struct Workspace {
     v_end: Vec<Vector3<f64>>,
     w_end: Vec<Vector3<f64>>,
     pool: Option<rayon::ThreadPool>,
-    pair_out: Vec<PairOut>,
-    /// CSR of pair slots per particle: entry = slot << 1 | (particle is j).
-    adjacency_start: Vec<u32>,
-    adjacency: Vec<u32>,
+    /// `pair_start[i]..pair_start[i+1]`: the list entries with first grain i.
+    pair_start: Vec<u32>,
+    /// `j_pairs[j_start[j]..j_start[j+1]]`: the list entries with second grain j, ascending.
+    j_start: Vec<u32>,
+    j_pairs: Vec<u32>,
+    /// The j side of every pair, written by the first force pass.
+    j_out: Vec<JOut>,
+    /// `wall_start[g]..wall_start[g+1]`: the wall-contact entries of grain g.
+    wall_start: Vec<u32>,
+    /// What each wall contact gives its grain, written by the first force pass.
+    wall_out: Vec<JOut>,
     stats: StepStats,
 }
 
@@ -266,7 +315,7 @@ struct View<'a> {
 }
 
 /// One grain pair: geometry, the laws, and what each side receives. `None` if apart.
-#[inline]
+#[inline(always)]
 fn eval_pair(view: View, table: &PairTable, c: &mut PairContact, dt: f64) -> Option<(PairOut, ContactSums)> {
     let (i, j) = (c.i as usize, c.j as usize);
     let d = view.x[j] - view.x[i];
@@ -301,14 +350,61 @@ fn eval_pair(view: View, table: &PairTable, c: &mut PairContact, dt: f64) -> Opt
     let p = table.get(view.mat[i], view.mat[j]);
     let resp = evaluate(p, &k, &mut c.state, dt);
     let arm = n.cross(&resp.tangential);
-    let out = PairOut {
-        touching: true,
-        force_i: resp.force,
-        torque_i: arm * bi + resp.moment,
-        torque_j: arm * bj - resp.moment,
-        friction: resp.friction,
-    };
+    let out = PairOut { force_i: resp.force, torque_i: arm * bi + resp.moment, torque_j: arm * bj - resp.moment, friction: resp.friction };
     Some((out, ContactSums { elastic: resp.energy, friction: resp.friction, damping: resp.damping }))
+}
+
+/// One grain–wall contact: the wall is a partner of infinite radius and mass, R* = r_i,
+/// m* = m_i (MODEL.md §2). Returns what the grain receives; `None` if apart.
+#[inline(always)]
+fn eval_wall(
+    view: View,
+    table: &PairTable,
+    colliders: &WallColliders,
+    walls: &[Wall],
+    c: &mut WallContact,
+    dt: f64,
+) -> Option<(JOut, ContactSums)> {
+    let (a, k) = (c.grain as usize, c.wall as usize);
+    let hit = colliders.query(k, &view.x[a], view.r[a], 0.0).filter(|h| h.overlap > 0.0);
+    let Some(hit) = hit else {
+        if c.state.touching {
+            c.state.release();
+        }
+        return None;
+    };
+    let wall = &walls[k];
+    let n = hit.normal;
+    let b = view.r[a] - 0.5 * hit.overlap;
+    let kin = ContactKinematics {
+        n,
+        delta: hit.overlap,
+        r_star: view.r[a],
+        m_star: view.m[a],
+        v_c: view.v[a] - wall.velocity + (view.w[a] * b).cross(&n),
+        v_c_end: view.v_end[a] - wall.velocity + (view.w_end[a] * b).cross(&n),
+        omega_rel: view.w[a],
+        omega_rel_end: view.w_end[a],
+    };
+    let resp = evaluate(table.get(view.mat[a], wall.material), &kin, &mut c.state, dt);
+    let out = JOut { force: resp.force, torque: n.cross(&resp.tangential) * b + resp.moment, friction: resp.friction };
+    Some((out, ContactSums { elastic: resp.energy, friction: resp.friction, damping: resp.damping }))
+}
+
+/// The unit quaternion of the rotation vector `rot` (angle |rot|, rad), exp(rot/2). For the
+/// small angles of one time step the series of cos and sin/x to fourth order is exact to
+/// round-off (error < θ⁶/46080 ≈ 2e-23 at θ = 1e-3) and avoids the trigonometric calls.
+#[inline]
+fn rotation_quaternion(rot: &Vector3<f64>) -> nalgebra::Quaternion<f64> {
+    let t2 = rot.norm_squared();
+    if t2 < 1e-6 {
+        let h2 = 0.25 * t2; // (θ/2)²
+        let c = 1.0 - h2 / 2.0 + h2 * h2 / 24.0;
+        let s = 0.5 * (1.0 - h2 / 6.0 + h2 * h2 / 120.0); // sin(θ/2)/θ
+        nalgebra::Quaternion::new(c, rot.x * s, rot.y * s, rot.z * s)
+    } else {
+        UnitQuaternion::from_scaled_axis(*rot).into_inner()
+    }
 }
 
 /// The kick–drift half of velocity Verlet over one chunk of particles. Returns the largest
@@ -353,47 +449,12 @@ fn kick_drift_chunk(
         let rot = w[a] * dt;
         phi[a] += rot;
         if rot != Vector3::zeros() {
-            q[a] = UnitQuaternion::new_normalize((UnitQuaternion::from_scaled_axis(rot) * q[a]).into_inner());
+            q[a] = UnitQuaternion::new_normalize(rotation_quaternion(&rot) * q[a].into_inner());
         }
         max_d2 = max_d2.max((x[a] - x_ref[a]).norm_squared());
         max_growth = max_growth.max(r[a] - r_ref[a]);
     }
     (max_d2.sqrt(), max_growth)
-}
-
-/// The closing kick over one chunk: returns (kinetic energy, drive power, gravity power),
-/// the powers computed with the half-step velocities the forces were evaluated with (so
-/// gravity's work is exactly m g·Δx).
-#[allow(clippy::too_many_arguments)]
-fn kick_chunk(
-    dt: f64,
-    gravity: &Vector3<f64>,
-    v: &mut [Vector3<f64>],
-    w: &mut [Vector3<f64>],
-    f: &[Vector3<f64>],
-    t: &[Vector3<f64>],
-    m: &[f64],
-    inertia: &[f64],
-    motion: &[Motion],
-) -> [f64; 3] {
-    let half = 0.5 * dt;
-    let mut ke = 0.0;
-    let mut drive = 0.0;
-    let mut grav = 0.0;
-    for a in 0..v.len() {
-        grav += m[a] * gravity.dot(&v[a]);
-        match motion[a].velocity {
-            // The drive cancels the total force f (contacts and gravity): it puts in −f·v.
-            Some(vp) => drive -= f[a].dot(&vp),
-            None => v[a] += f[a] * (half / m[a]),
-        }
-        match motion[a].angular_velocity {
-            Some(wp) => drive -= t[a].dot(&wp),
-            None => w[a] += t[a] * (half / inertia[a]),
-        }
-        ke += 0.5 * (m[a] * v[a].norm_squared() + inertia[a] * w[a].norm_squared());
-    }
-    [ke, drive, grav]
 }
 
 /// A running simulation: the state and the workspace that steps it.
@@ -412,7 +473,10 @@ impl Simulation {
         let table = PairTable::build(&state.materials);
         for (i, &m) in state.particles.material.iter().enumerate() {
             if state.materials[m as usize].rigid {
-                return Err(SimError::Invalid(format!("particle {i} has the rigid material '{}'; only walls may be rigid", state.materials[m as usize].name)));
+                return Err(SimError::Invalid(format!(
+                    "particle {i} has the rigid material '{}'; only walls may be rigid",
+                    state.materials[m as usize].name
+                )));
             }
         }
         let critical = critical_time_step(&state, &table);
@@ -441,9 +505,12 @@ impl Simulation {
                 v_end: vec![],
                 w_end: vec![],
                 pool,
-                pair_out: vec![],
-                adjacency_start: vec![],
-                adjacency: vec![],
+                pair_start: vec![],
+                j_start: vec![],
+                j_pairs: vec![],
+                j_out: vec![],
+                wall_start: vec![],
+                wall_out: vec![],
                 stats: StepStats::default(),
             },
         };
@@ -452,8 +519,7 @@ impl Simulation {
         sim.ws.w_end.clone_from(&sim.state.particles.angular_velocity);
         if sim.state.step == 0 {
             // Forces at t = 0 without advancing any history (a resumed state has its own).
-            sim.compute_forces(0.0);
-            sim.state.energy.kinetic = sim.kinetic_and_power(0.0)[0];
+            sim.state.energy.kinetic = sim.forces_and_kick(0.0, false)[0];
             sim.state.energy.initial = sim.state.energy.mechanical();
         }
         Ok(sim)
@@ -483,15 +549,19 @@ impl Simulation {
     /// Advances one step Δt = `state.dt` (see the module documentation for the sequence).
     pub fn step(&mut self) -> Result<(), SimError> {
         let dt = self.state.dt;
+        let t0 = Instant::now();
         self.kick_drift(dt);
+        let t1 = Instant::now();
+        self.ws.stats.kick_drift_seconds += (t1 - t0).as_secs_f64();
         let wall_travel = self.state.walls.iter().zip(&self.ws.ref_wall).map(|(w, r)| (w.position - r).norm()).fold(0.0, f64::max);
         let d = self.ws.max_displacement + self.ws.max_growth;
         if 2.0 * d > self.state.skin || d + wall_travel > self.state.skin {
             self.rebuild_neighbours()?;
         }
-        let wall_power = self.compute_forces(dt);
+        let t2 = Instant::now();
+        self.ws.stats.neighbour_seconds += (t2 - t1).as_secs_f64();
+        let [ke, drive_power, gravity_power, wall_power] = self.forces_and_kick(dt, true);
         self.update_probes(dt);
-        let [ke, drive_power, gravity_power] = self.kinetic_and_power(dt);
         let e = &mut self.state.energy;
         e.kinetic = ke;
         let p = drive_power + wall_power;
@@ -551,7 +621,9 @@ impl Simulation {
                     (radius.par_chunks(c), ws.ref_position.par_chunks(c), ws.ref_radius.par_chunks(c)),
                 )
                     .into_par_iter()
-                    .map(|(x, v, q, w, phi, (ve, we), f, t, m, i, mo, (r, xr, rr))| kick_drift_chunk(dt, x, v, q, w, phi, (ve, we), f, t, m, i, mo, r, xr, rr))
+                    .map(|(x, v, q, w, phi, (ve, we), f, t, m, i, mo, (r, xr, rr))| {
+                        kick_drift_chunk(dt, x, v, q, w, phi, (ve, we), f, t, m, i, mo, r, xr, rr)
+                    })
                     .reduce(|| (0.0, 0.0), |a, b| (a.0.max(b.0), a.1.max(b.1)))
             }),
         };
@@ -562,29 +634,6 @@ impl Simulation {
             w.displacement += w.velocity * dt;
         }
         ws.colliders.sync(&self.state.walls);
-    }
-
-    fn kinetic_and_power(&mut self, dt: f64) -> [f64; 3] {
-        let g = self.state.gravity;
-        let p = &mut self.state.particles;
-        let Particles { velocity, angular_velocity, mass, inertia, force, torque, motion, .. } = p;
-        let c = PARTICLE_CHUNK;
-        let parts: Vec<[f64; 3]> = match &self.ws.pool {
-            None => velocity
-                .chunks_mut(c)
-                .zip(angular_velocity.chunks_mut(c))
-                .zip(force.chunks(c).zip(torque.chunks(c)))
-                .zip(mass.chunks(c).zip(inertia.chunks(c)).zip(motion.chunks(c)))
-                .map(|(((v, w), (f, t)), ((m, i), mo))| kick_chunk(dt, &g, v, w, f, t, m, i, mo))
-                .collect(),
-            Some(pool) => pool.install(|| {
-                (velocity.par_chunks_mut(c), angular_velocity.par_chunks_mut(c), force.par_chunks(c), torque.par_chunks(c), mass.par_chunks(c), inertia.par_chunks(c), motion.par_chunks(c))
-                    .into_par_iter()
-                    .map(|(v, w, f, t, m, i, mo)| kick_chunk(dt, &g, v, w, f, t, m, i, mo))
-                    .collect()
-            }),
-        };
-        parts.iter().fold([0.0; 3], |a, b| [a[0] + b[0], a[1] + b[1], a[2] + b[2]])
     }
 
     /// Rebuilds the grain-pair and grain–wall candidate lists, carrying histories over. Fails
@@ -598,7 +647,12 @@ impl Simulation {
         ws.grid.rebuild(&p.position, 2.0 * r_max + st.skin);
         let candidates = ws.grid.candidate_pairs(&p.position, &p.radius, st.skin, ws.pool.as_ref());
         for &(i, j) in &candidates {
-            ws.table.check(p.material[i as usize], p.material[j as usize]).map_err(|source| SimError::NoContactLaw { a: i as usize, b: j as usize, step: st.step, source })?;
+            ws.table.check(p.material[i as usize], p.material[j as usize]).map_err(|source| SimError::NoContactLaw {
+                a: i as usize,
+                b: j as usize,
+                step: st.step,
+                source,
+            })?;
         }
         let old = std::mem::take(&mut st.pairs);
         let mut o = old.iter().peekable();
@@ -623,7 +677,12 @@ impl Simulation {
                 if ws.colliders.query(k, &p.position[g], p.radius[g], st.skin).is_none() {
                     continue;
                 }
-                ws.table.check(p.material[g], st.walls[k].material).map_err(|source| SimError::NoWallLaw { grain: g, wall: st.walls[k].name.clone(), step: st.step, source })?;
+                ws.table.check(p.material[g], st.walls[k].material).map_err(|source| SimError::NoWallLaw {
+                    grain: g,
+                    wall: st.walls[k].name.clone(),
+                    step: st.step,
+                    source,
+                })?;
                 let key = (g as u32, k as u16);
                 while o.peek().is_some_and(|c| (c.grain, c.wall) < key) {
                     o.next();
@@ -641,156 +700,222 @@ impl Simulation {
         ws.ref_wall = st.walls.iter().map(|w| w.position).collect();
         ws.max_displacement = 0.0;
         ws.max_growth = 0.0;
-        if ws.pool.is_some() {
-            ws.adjacency_start.clear();
-            ws.adjacency_start.resize(p.len() + 1, 0);
-            for c in &st.pairs {
-                ws.adjacency_start[c.i as usize + 1] += 1;
-                ws.adjacency_start[c.j as usize + 1] += 1;
-            }
-            for a in 0..p.len() {
-                ws.adjacency_start[a + 1] += ws.adjacency_start[a];
-            }
-            let mut fill = ws.adjacency_start.clone();
-            ws.adjacency.clear();
-            ws.adjacency.resize(2 * st.pairs.len(), 0);
-            for (k, c) in st.pairs.iter().enumerate() {
-                for (who, side) in [(c.i, 0), (c.j, 1)] {
-                    ws.adjacency[fill[who as usize] as usize] = (k as u32) << 1 | side;
-                    fill[who as usize] += 1;
-                }
-            }
-            ws.pair_out.resize(st.pairs.len(), PairOut::default());
+        // CSR of the list by i (it is sorted by i) and by j (slots in increasing pair order).
+        let n = p.len();
+        ws.pair_start.clear();
+        ws.pair_start.resize(n + 1, 0);
+        ws.j_start.clear();
+        ws.j_start.resize(n + 1, 0);
+        for c in &st.pairs {
+            ws.pair_start[c.i as usize + 1] += 1;
+            ws.j_start[c.j as usize + 1] += 1;
         }
+        for a in 0..n {
+            ws.pair_start[a + 1] += ws.pair_start[a];
+            ws.j_start[a + 1] += ws.j_start[a];
+        }
+        let mut fill = ws.j_start.clone();
+        ws.j_pairs.clear();
+        ws.j_pairs.resize(st.pairs.len(), 0);
+        for (k, c) in st.pairs.iter().enumerate() {
+            ws.j_pairs[fill[c.j as usize] as usize] = k as u32;
+            fill[c.j as usize] += 1;
+        }
+        ws.j_out.resize(st.pairs.len(), JOut::default());
+        ws.wall_start.clear();
+        ws.wall_start.resize(n + 1, 0);
+        for c in &st.wall_contacts {
+            ws.wall_start[c.grain as usize + 1] += 1;
+        }
+        for a in 0..n {
+            ws.wall_start[a + 1] += ws.wall_start[a];
+        }
+        ws.wall_out.resize(st.wall_contacts.len(), JOut::default());
         Ok(())
     }
 
-    /// Evaluates all forces and torques with history increment `dt` (0: no advance). Returns
-    /// the power the walls put into the grains, W.
-    fn compute_forces(&mut self, dt: f64) -> f64 {
+    /// Evaluates all forces and torques with history increment `dt` (0: no advance) and, if
+    /// `kick`, closes the step with v += Δt/2 · f/m. Two parallel passes over chunks of
+    /// grains: (1) each grain's pairs as i, its wall contacts; (2) its pairs as j, then the
+    /// kick. Returns [kinetic energy, drive power, gravity power, wall power].
+    fn forces_and_kick(&mut self, dt: f64, kick: bool) -> [f64; 4] {
         let st = &mut self.state;
         let ws = &mut self.ws;
         let g = st.gravity;
-        let Particles { position, velocity, angular_velocity, radius, mass, material, force, torque, dissipated, .. } = &mut st.particles;
-        let view = View { x: position, v: velocity, w: angular_velocity, v_end: &ws.v_end, w_end: &ws.w_end, r: radius, m: mass, mat: material };
+        let Particles { position, velocity, angular_velocity, radius, mass, inertia, material, force, torque, dissipated, motion, .. } =
+            &mut st.particles;
+        let view =
+            View { x: position, v: velocity, w: angular_velocity, v_end: &ws.v_end, w_end: &ws.w_end, r: radius, m: mass, mat: material };
         let table = &ws.table;
+        let walls = &st.walls;
+        let colliders = &ws.colliders;
+        let t_pairs = Instant::now();
+        let pairs = DisjointSlices::new(&mut st.pairs);
+        let j_out = DisjointSlices::new(&mut ws.j_out);
+        let wall_contacts = DisjointSlices::new(&mut st.wall_contacts);
+        let wall_out = DisjointSlices::new(&mut ws.wall_out);
+        let (pair_start, wall_start) = (&ws.pair_start, &ws.wall_start);
+        // Pass 1: each grain as i, in list order (the j side of each pair is parked in j_out),
+        // and its wall contacts (parked in wall_out, added in pass 2).
+        let pass_i = |c: usize, f: &mut [Vector3<f64>], t: &mut [Vector3<f64>], d: &mut [f64]| -> (ContactSums, f64) {
+            let p0 = c * PARTICLE_CHUNK;
+            let p1 = p0 + f.len();
+            let (k0, k1) = (pair_start[p0] as usize, pair_start[p1] as usize);
+            let (w0, w1) = (wall_start[p0] as usize, wall_start[p1] as usize);
+            // SAFETY: particle chunks are disjoint, so are their pair and wall-contact ranges.
+            let (cs, outs, wcs, wouts) =
+                unsafe { (pairs.range(k0, k1), j_out.range(k0, k1), wall_contacts.range(w0, w1), wall_out.range(w0, w1)) };
+            let mut local = ContactSums::default();
+            let mut k = 0;
+            for a in 0..f.len() {
+                let (mut fa, mut ta, mut da) = (g * mass[p0 + a], Vector3::zeros(), d[a]);
+                let end = pair_start[p0 + a + 1] as usize - k0;
+                while k < end {
+                    outs[k] = match eval_pair(view, table, &mut cs[k], dt) {
+                        Some((o, s)) => {
+                            fa += o.force_i;
+                            ta += o.torque_i;
+                            da += 0.5 * o.friction;
+                            local.add(&s);
+                            JOut { force: -o.force_i, torque: o.torque_j, friction: 0.5 * o.friction }
+                        }
+                        None => JOut::default(),
+                    };
+                    k += 1;
+                }
+                f[a] = fa;
+                t[a] = ta;
+                d[a] = da;
+            }
+            let mut wall_power = 0.0;
+            for (c, out) in wcs.iter_mut().zip(wouts.iter_mut()) {
+                *out = match eval_wall(view, table, colliders, walls, c, dt) {
+                    Some((o, s)) => {
+                        wall_power += o.force.dot(&walls[c.wall as usize].velocity);
+                        local.add(&s);
+                        o
+                    }
+                    None => JOut::default(),
+                };
+            }
+            (local, wall_power)
+        };
+        let (j_start, j_pairs, j_out, wall_out) = (&ws.j_start, &ws.j_pairs, &ws.j_out, &ws.wall_out);
+        // Pass 2: each grain as j in list order, then its walls: with pass 1, every grain sums
+        // its contacts in one canonical order, whatever the thread count. Then the kick.
+        let half = 0.5 * dt;
+        let pass_j = |c: usize,
+                      f: &mut [Vector3<f64>],
+                      t: &mut [Vector3<f64>],
+                      d: &mut [f64],
+                      v: &mut [Vector3<f64>],
+                      w: &mut [Vector3<f64>]|
+         -> [f64; 3] {
+            let p0 = c * PARTICLE_CHUNK;
+            let (mut ke, mut drive, mut grav) = (0.0, 0.0, 0.0);
+            for a in 0..f.len() {
+                let p = p0 + a;
+                for &k in &j_pairs[j_start[p] as usize..j_start[p + 1] as usize] {
+                    let o = &j_out[k as usize];
+                    f[a] += o.force;
+                    t[a] += o.torque;
+                    d[a] += o.friction;
+                }
+                for o in &wall_out[wall_start[p] as usize..wall_start[p + 1] as usize] {
+                    f[a] += o.force;
+                    t[a] += o.torque;
+                    d[a] += o.friction;
+                }
+                if !kick {
+                    ke += 0.5 * (mass[p] * v[a].norm_squared() + inertia[p] * w[a].norm_squared());
+                    continue;
+                }
+                // Powers with the half-step velocities the forces were evaluated with, so
+                // gravity's work is exactly m g·Δx.
+                grav += mass[p] * g.dot(&v[a]);
+                match motion[p].velocity {
+                    // The drive cancels the total force f (contacts and gravity): it puts in −f·v.
+                    Some(vp) => drive -= f[a].dot(&vp),
+                    None => v[a] += f[a] * (half / mass[p]),
+                }
+                match motion[p].angular_velocity {
+                    Some(wp) => drive -= t[a].dot(&wp),
+                    None => w[a] += t[a] * (half / inertia[p]),
+                }
+                ke += 0.5 * (mass[p] * v[a].norm_squared() + inertia[p] * w[a].norm_squared());
+            }
+            [ke, drive, grav]
+        };
+        let c = PARTICLE_CHUNK;
         let mut sums = ContactSums::default();
+        let mut wall_power = 0.0;
+        let mut totals = [0.0; 3];
+        let add = |totals: &mut [f64; 3], x: &[f64; 3]| {
+            for q in 0..3 {
+                totals[q] += x[q];
+            }
+        };
         match &ws.pool {
             None => {
-                for (f, m) in force.iter_mut().zip(mass.iter()) {
-                    *f = g * *m;
+                for (k, ((f, t), d)) in force.chunks_mut(c).zip(torque.chunks_mut(c)).zip(dissipated.chunks_mut(c)).enumerate() {
+                    let (s, wp) = pass_i(k, f, t, d);
+                    sums.add(&s);
+                    wall_power += wp;
                 }
-                torque.fill(Vector3::zeros());
-                for chunk in st.pairs.chunks_mut(PAIR_CHUNK) {
-                    let mut local = ContactSums::default();
-                    for c in chunk {
-                        if let Some((o, s)) = eval_pair(view, table, c, dt) {
-                            let (i, j) = (c.i as usize, c.j as usize);
-                            force[i] += o.force_i;
-                            force[j] -= o.force_i;
-                            torque[i] += o.torque_i;
-                            torque[j] += o.torque_j;
-                            dissipated[i] += 0.5 * o.friction;
-                            dissipated[j] += 0.5 * o.friction;
-                            local.add(&s);
-                        }
-                    }
-                    sums.add(&local);
+                for (k, ((((f, t), d), v), w)) in force
+                    .chunks_mut(c)
+                    .zip(torque.chunks_mut(c))
+                    .zip(dissipated.chunks_mut(c))
+                    .zip(velocity.chunks_mut(c))
+                    .zip(angular_velocity.chunks_mut(c))
+                    .enumerate()
+                {
+                    add(&mut totals, &pass_j(k, f, t, d, v, w));
                 }
             }
-            Some(pool) => pool.install(|| {
-                let partial: Vec<ContactSums> = st
-                    .pairs
-                    .par_chunks_mut(PAIR_CHUNK)
-                    .zip(ws.pair_out.par_chunks_mut(PAIR_CHUNK))
-                    .map(|(cs, outs)| {
-                        let mut local = ContactSums::default();
-                        for (c, out) in cs.iter_mut().zip(outs.iter_mut()) {
-                            *out = match eval_pair(view, table, c, dt) {
-                                Some((o, s)) => {
-                                    local.add(&s);
-                                    o
-                                }
-                                None => PairOut::default(),
-                            };
-                        }
-                        local
-                    })
-                    .collect();
-                for s in &partial {
+            Some(pool) => {
+                let partial: Vec<(ContactSums, f64)> = pool.install(|| {
+                    (force.par_chunks_mut(c), torque.par_chunks_mut(c), dissipated.par_chunks_mut(c))
+                        .into_par_iter()
+                        .enumerate()
+                        .map(|(k, (f, t, d))| pass_i(k, f, t, d))
+                        .collect()
+                });
+                for (s, wp) in &partial {
                     sums.add(s);
+                    wall_power += wp;
                 }
-                let (outs, start, adj) = (&ws.pair_out, &ws.adjacency_start, &ws.adjacency);
-                (force.par_chunks_mut(PARTICLE_CHUNK), torque.par_chunks_mut(PARTICLE_CHUNK), dissipated.par_chunks_mut(PARTICLE_CHUNK)).into_par_iter().enumerate().for_each(
-                    |(chunk, (f, t, d))| {
-                        for a in 0..f.len() {
-                            let p = chunk * PARTICLE_CHUNK + a;
-                            let (mut fa, mut ta, mut da) = (g * mass[p], Vector3::zeros(), d[a]);
-                            for &e in &adj[start[p] as usize..start[p + 1] as usize] {
-                                let o = &outs[(e >> 1) as usize];
-                                if !o.touching {
-                                    continue;
-                                }
-                                if e & 1 == 0 {
-                                    fa += o.force_i;
-                                    ta += o.torque_i;
-                                } else {
-                                    fa -= o.force_i;
-                                    ta += o.torque_j;
-                                }
-                                da += 0.5 * o.friction;
-                            }
-                            f[a] = fa;
-                            t[a] = ta;
-                            d[a] = da;
-                        }
-                    },
-                );
-            }),
+                pool.install(|| {
+                    let partial: Vec<[f64; 3]> = (
+                        force.par_chunks_mut(c),
+                        torque.par_chunks_mut(c),
+                        dissipated.par_chunks_mut(c),
+                        velocity.par_chunks_mut(c),
+                        angular_velocity.par_chunks_mut(c),
+                    )
+                        .into_par_iter()
+                        .enumerate()
+                        .map(|(k, (f, t, d, v, w))| pass_j(k, f, t, d, v, w))
+                        .collect();
+                    for x in &partial {
+                        add(&mut totals, x);
+                    }
+                });
+            }
         }
-        // Grain–wall contacts: few, evaluated in list order on this thread.
+        // Reactions on the walls, in list order.
         for w in &mut st.walls {
             w.force = Vector3::zeros();
         }
-        let mut wall_power = 0.0;
-        let mut local = ContactSums::default();
-        for c in &mut st.wall_contacts {
-            let (a, k) = (c.grain as usize, c.wall as usize);
-            let hit = ws.colliders.query(k, &position[a], radius[a], 0.0).filter(|h| h.overlap > 0.0);
-            let Some(hit) = hit else {
-                if c.state.touching {
-                    c.state.release();
-                }
-                continue;
-            };
-            let wall = &mut st.walls[k];
-            let n = hit.normal;
-            let b = radius[a] - 0.5 * hit.overlap;
-            // The wall is a partner of infinite radius and mass: R* = r_i, m* = m_i (MODEL.md §2).
-            let kin = ContactKinematics {
-                n,
-                delta: hit.overlap,
-                r_star: radius[a],
-                m_star: mass[a],
-                v_c: velocity[a] - wall.velocity + (angular_velocity[a] * b).cross(&n),
-                v_c_end: ws.v_end[a] - wall.velocity + (ws.w_end[a] * b).cross(&n),
-                omega_rel: angular_velocity[a],
-                omega_rel_end: ws.w_end[a],
-            };
-            let resp = evaluate(table.get(material[a], wall.material), &kin, &mut c.state, dt);
-            force[a] += resp.force;
-            torque[a] += n.cross(&resp.tangential) * b + resp.moment;
-            dissipated[a] += resp.friction;
-            wall.force -= resp.force;
-            wall_power += resp.force.dot(&wall.velocity);
-            local.add(&ContactSums { elastic: resp.energy, friction: resp.friction, damping: resp.damping });
+        for (c, o) in st.wall_contacts.iter().zip(&ws.wall_out) {
+            st.walls[c.wall as usize].force -= o.force;
         }
-        sums.add(&local);
+        ws.stats.force_seconds += t_pairs.elapsed().as_secs_f64();
         let e = &mut st.energy;
         e.elastic = sums.elastic;
         e.friction += sums.friction;
         e.damping += sums.damping;
-        wall_power
+        [totals[0], totals[1], totals[2], wall_power]
     }
 
     /// Integrates the probes' relative motion with the half-step velocities of this step.
@@ -820,8 +945,13 @@ impl Simulation {
         if !(e.kinetic.is_finite() && e.elastic.is_finite()) {
             // The state first (where a NaN starts), then the forces it spread to.
             let finite = |v: &Vector3<f64>| v.iter().all(|c| c.is_finite());
-            let fields: [(&'static str, &Vec<Vector3<f64>>); 5] =
-                [("position", &p.position), ("velocity", &p.velocity), ("angular velocity", &p.angular_velocity), ("force", &p.force), ("torque", &p.torque)];
+            let fields: [(&'static str, &Vec<Vector3<f64>>); 5] = [
+                ("position", &p.position),
+                ("velocity", &p.velocity),
+                ("angular velocity", &p.angular_velocity),
+                ("force", &p.force),
+                ("torque", &p.torque),
+            ];
             for (quantity, values) in fields {
                 if let Some(particle) = values.iter().position(|v| !finite(v)) {
                     return Err(SimError::NonFinite { step: st.step, time: st.time, particle, quantity });
@@ -837,7 +967,15 @@ impl Simulation {
                     ke(a).total_cmp(&ke(b))
                 })
                 .unwrap_or(0);
-            return Err(SimError::EnergyGrowth { step: st.step, time: st.time, particle, energy: e.balance_residual(), supplied, factor: ENERGY_GROWTH_FACTOR, dt: st.dt });
+            return Err(SimError::EnergyGrowth {
+                step: st.step,
+                time: st.time,
+                particle,
+                energy: e.balance_residual(),
+                supplied,
+                factor: ENERGY_GROWTH_FACTOR,
+                dt: st.dt,
+            });
         }
         Ok(())
     }
@@ -853,7 +991,20 @@ fn validate(st: &SimState) -> Result<(), SimError> {
     }
     let p = &st.particles;
     let n = p.len();
-    let lens = [p.velocity.len(), p.orientation.len(), p.angular_velocity.len(), p.rotation.len(), p.radius.len(), p.mass.len(), p.inertia.len(), p.force.len(), p.torque.len(), p.material.len(), p.motion.len(), p.dissipated.len()];
+    let lens = [
+        p.velocity.len(),
+        p.orientation.len(),
+        p.angular_velocity.len(),
+        p.rotation.len(),
+        p.radius.len(),
+        p.mass.len(),
+        p.inertia.len(),
+        p.force.len(),
+        p.torque.len(),
+        p.material.len(),
+        p.motion.len(),
+        p.dissipated.len(),
+    ];
     if lens.iter().any(|&l| l != n) {
         return bad(format!("particle arrays have different lengths: {n} positions, others {lens:?}"));
     }

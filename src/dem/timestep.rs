@@ -98,7 +98,9 @@ pub fn critical_time_step(state: &SimState, table: &PairTable) -> CriticalStep {
         let mut partners: Vec<(u16, bool)> = grain_materials.iter().map(|&b| (b, false)).collect();
         partners.extend(wall_materials.iter().map(|&w| (w, true)));
         for (mb, wall) in partners {
-            let Some(pp) = table.try_get(ma as u16, mb) else { continue };
+            let Some(pp) = table.try_get(ma as u16, mb) else {
+                continue;
+            };
             let what = if wall { "grain–wall" } else { "grain–grain" };
             let m_star = if wall { m } else { 0.5 * m };
             let r_star = if wall { r } else { 0.5 * r };
@@ -122,7 +124,10 @@ pub fn critical_time_step(state: &SimState, table: &PairTable) -> CriticalStep {
             if k > 0.0 {
                 let omega = (k / m_star).sqrt();
                 let zeta = d / (2.0 * (m_star * k).sqrt());
-                out.springs.push(StepLimit { dt: damped_limit(omega, zeta), mode: format!("normal spring {what} ({}, ζ = {zeta:.3})", mat.name) });
+                out.springs
+                    .push(StepLimit {
+                        dt: damped_limit(omega, zeta), mode: format!("normal spring {what} ({}, ζ = {zeta:.3})", mat.name)
+                    });
             }
             if let PairTangential::Constant(kt) = pp.tangential
                 && kt > 0.0

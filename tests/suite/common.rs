@@ -75,7 +75,12 @@ pub struct Impact {
 /// Steps `sim` until the overlap given by `overlap(sim)` has been positive and returned to
 /// zero; the contact's start and end are interpolated linearly between steps, as Chung & Ooi
 /// measure t_c. `force(sim)` gives the normal force.
-pub fn record_impact(sim: &mut Simulation, overlap: impl Fn(&Simulation) -> f64, force: impl Fn(&Simulation) -> f64, max_steps: u64) -> Impact {
+pub fn record_impact(
+    sim: &mut Simulation,
+    overlap: impl Fn(&Simulation) -> f64,
+    force: impl Fn(&Simulation) -> f64,
+    max_steps: u64,
+) -> Impact {
     let mut out = Impact::default();
     let (mut start, mut prev_t, mut prev_d) = (None, sim.state.time, overlap(sim));
     for _ in 0..max_steps {

@@ -7,8 +7,8 @@
 //! The rebound speed (1e-4 in the case, error ~Δt^2.5) is checked at the case's tolerance.
 
 use nalgebra::Vector3;
-use shearlab::dem::material::HertzModulus;
 use shearlab::dem::Simulation;
+use shearlab::dem::material::HertzModulus;
 
 use crate::common::*;
 

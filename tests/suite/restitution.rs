@@ -8,8 +8,8 @@
 //! would be ~ζω₀Δt/2 ≈ 1e-3 and this test would fail.
 
 use nalgebra::Vector3;
-use shearlab::dem::material::NormalDamping;
 use shearlab::dem::Simulation;
+use shearlab::dem::material::NormalDamping;
 
 use crate::common::*;
 
@@ -93,4 +93,3 @@ fn restitution_target_maps_to_damping() {
     let v = sim.state.particles.velocity[1].x - sim.state.particles.velocity[0].x;
     assert!((v / 20.0 - 0.57174).abs() < 1e-4, "e = {}", v / 20.0);
 }
-

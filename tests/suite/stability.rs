@@ -11,7 +11,8 @@ use crate::common::*;
 #[test]
 fn step_above_critical_is_refused() {
     // LIN-1 pair: Δt_c = 2√(m*/k) = 1.53158e-5 s (DT-1).
-    let st = pair_state(vec![linear_material("glass", 1e8, 2800.0)], 0.01, 0.01, 1e-5, Vector3::zeros(), Vector3::zeros(), 1.05 * 1.53158e-5);
+    let st =
+        pair_state(vec![linear_material("glass", 1e8, 2800.0)], 0.01, 0.01, 1e-5, Vector3::zeros(), Vector3::zeros(), 1.05 * 1.53158e-5);
     let err = Simulation::new(st.clone(), 1).err().expect("refused");
     let msg = err.to_string();
     assert!(matches!(err, SimError::TimeStepAboveCritical { .. }), "{msg}");

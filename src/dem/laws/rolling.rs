@@ -48,7 +48,14 @@ impl RollingParams {
 /// the step (rad/s), while |m| ≤ ζ|m̄|; else m = −ζ|m̄| ϕ_r/|ϕ_r| with ϕ_r reset so that
 /// K_ϕ|ϕ_r| = ζ|m̄| (4.24). A zero increment evaluates without advancing the history.
 #[inline]
-pub fn rolling_moment(spring: &mut Vector3<f64>, n: &Vector3<f64>, dphi_r: &Vector3<f64>, rate_end: &Vector3<f64>, dt: f64, p: &RollingParams) -> RollingResponse {
+pub fn rolling_moment(
+    spring: &mut Vector3<f64>,
+    n: &Vector3<f64>,
+    dphi_r: &Vector3<f64>,
+    rate_end: &Vector3<f64>,
+    dt: f64,
+    p: &RollingParams,
+) -> RollingResponse {
     let _ = dt;
     rotate_into_tangent_plane(spring, n);
     let stored_before = 0.5 * p.stiffness * spring.norm_squared();
