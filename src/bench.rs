@@ -8,13 +8,12 @@
 
 use std::time::Instant;
 
-use nalgebra::Vector3;
 use serde::Serialize;
 
 use crate::dem::material::{HertzModulus, Material, NormalDamping, NormalLawKind, TangentialStiffness};
-use crate::dem::packing::random_dense_packing;
+use crate::dem::packing::{box_of_walls, random_dense_packing};
 use crate::dem::timestep::rayleigh_step;
-use crate::dem::{SimError, SimState, Simulation, Wall, WallShape};
+use crate::dem::{SimError, SimState, Simulation};
 
 /// One measured row.
 #[derive(Debug, Clone, Serialize)]
@@ -68,24 +67,7 @@ pub fn bench_state(n: usize, seed: u64) -> SimState {
     for (x, r) in x.into_iter().zip(radii) {
         st.particles.push(x, r, materials[0].density, 0);
     }
-    {
-        {
-            let normals = [Vector3::x(), Vector3::y(), Vector3::z()];
-            for (k, nrm) in normals.iter().enumerate() {
-                for (low, sign) in [(true, 1.0), (false, -1.0)] {
-                    st.walls.push(Wall {
-                        name: format!("{}{}", ["x", "y", "z"][k], if low { "min" } else { "max" }),
-                        shape: WallShape::HalfSpace { normal: nrm * sign },
-                        position: if low { Vector3::zeros() } else { nrm * side },
-                        velocity: Vector3::zeros(),
-                        material: 1,
-                        force: Vector3::zeros(),
-                        displacement: Vector3::zeros(),
-                    });
-                }
-            }
-        }
-    }
+    st.walls = box_of_walls(side, 1);
     st
 }
 

@@ -11,5 +11,6 @@ pub mod bench;
 pub mod chart;
 pub mod dem;
 pub mod output;
+#[cfg(feature = "ecs")]
 pub mod runner;
 pub mod scene;

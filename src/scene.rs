@@ -14,7 +14,7 @@ use nalgebra::Vector3;
 use serde::{Deserialize, Deserializer, Serialize};
 
 use crate::dem::material::{HertzModulus, Material, NormalDamping, NormalLawKind, TangentialStiffness};
-use crate::dem::packing::{LatticePacking, fill_lattice};
+use crate::dem::packing::{LatticePacking, box_of_walls, fill_lattice, random_dense_packing};
 use crate::dem::sim::ContactProbe;
 use crate::dem::{Motion, SimState, Simulation, Wall, WallShape};
 
@@ -231,6 +231,20 @@ pub enum PackingSpec {
         /// Random velocity components in ±this, m/s.
         velocity_spread: NonNegative,
         material: String,
+    },
+    /// A random dense packing of `count` grains in a cube at the origin whose side follows
+    /// from the solid fraction (see [`random_dense_packing`]; overlaps ≤ 1 % of the mean
+    /// radius remain), optionally closed by six walls of material `box_walls`.
+    RandomDense {
+        count: usize,
+        /// Mean radius, m or mm.
+        radius: Positive,
+        radius_spread: NonNegative,
+        /// Must stay below random close packing (0.64); 0.6 converges in a few hundred sweeps.
+        solid_fraction: Fraction,
+        material: String,
+        #[serde(default)]
+        box_walls: Option<String>,
     },
 }
 
@@ -451,7 +465,7 @@ impl Scene {
                 let spanned = de.span_error(e.into_inner());
                 return Err(err(
                     Some((spanned.span.start.line, spanned.span.start.col)),
-                    if field == "." { String::new() } else { field },
+                    if field == "." || field == "?" { String::new() } else { field },
                     spanned.code.to_string(),
                 ));
             }
@@ -471,8 +485,10 @@ impl Scene {
         let mut position = None;
         let mut seen = 0;
         for (l, line) in self.text.lines().enumerate() {
+            // Comments may quote field names: search the code before `//` only.
+            let code = line.find("//").map_or(line, |c| &line[..c]);
             let mut from = 0;
-            while let Some(c) = line[from..].find(&needle) {
+            while let Some(c) = code[from..].find(&needle) {
                 if seen == occurrence {
                     position = Some((l + 1, from + c + 1));
                     break;
@@ -540,16 +556,37 @@ impl Scene {
             }
         }
         for (k, p) in f.packings.iter().enumerate() {
-            let PackingSpec::Lattice { material, min, max, .. } = p;
-            self.material_index(material, "material", occurrence, format!("packings[{k}].material"))?;
-            occurrence += 1;
-            if !(max.0 > min.0 && max.1 > min.1 && max.2 > min.2) {
-                return Err(self.error_at(
-                    "max",
-                    k,
-                    format!("packings[{k}].max"),
-                    format!("{max:?} must exceed min {min:?} in every coordinate"),
-                ));
+            match p {
+                PackingSpec::Lattice { material, min, max, .. } => {
+                    self.material_index(material, "material", occurrence, format!("packings[{k}].material"))?;
+                    occurrence += 1;
+                    if !(max.0 > min.0 && max.1 > min.1 && max.2 > min.2) {
+                        return Err(self.error_at(
+                            "max",
+                            k,
+                            format!("packings[{k}].max"),
+                            format!("{max:?} must exceed min {min:?} in every coordinate"),
+                        ));
+                    }
+                }
+                PackingSpec::RandomDense { material, box_walls, solid_fraction, count, .. } => {
+                    self.material_index(material, "material", occurrence, format!("packings[{k}].material"))?;
+                    occurrence += 1;
+                    if let Some(w) = box_walls {
+                        self.material_index(w, "box_walls", 0, format!("packings[{k}].box_walls"))?;
+                    }
+                    if solid_fraction.0 > 0.63 {
+                        return Err(self.error_at(
+                            "solid_fraction",
+                            0,
+                            format!("packings[{k}].solid_fraction"),
+                            format!("{}: random packings do not exceed random close packing (≈ 0.64)", solid_fraction.0),
+                        ));
+                    }
+                    if *count == 0 {
+                        return Err(self.error_at("count", 0, format!("packings[{k}].count"), "0: a packing needs grains".into()));
+                    }
+                }
             }
         }
         for (k, w) in f.walls.iter().enumerate() {
@@ -689,19 +726,34 @@ impl Scene {
                 st.particles.angular_velocity[i] = w;
             }
         }
+        let mut box_walls = vec![];
         for p in &f.packings {
-            let PackingSpec::Lattice { min, max, radius, radius_spread, solid_fraction, velocity_spread, material } = p;
-            let mat = find(material);
-            let spec = LatticePacking {
-                min: vec3(*min, lf),
-                max: vec3(*max, lf),
-                radius: radius.0 * lf,
-                radius_spread: radius_spread.0,
-                solid_fraction: solid_fraction.0,
-                velocity_spread: velocity_spread.0 * vf,
-            };
-            fill_lattice(&mut st, &spec, mat);
+            match p {
+                PackingSpec::Lattice { min, max, radius, radius_spread, solid_fraction, velocity_spread, material } => {
+                    let spec = LatticePacking {
+                        min: vec3(*min, lf),
+                        max: vec3(*max, lf),
+                        radius: radius.0 * lf,
+                        radius_spread: radius_spread.0,
+                        solid_fraction: solid_fraction.0,
+                        velocity_spread: velocity_spread.0 * vf,
+                    };
+                    fill_lattice(&mut st, &spec, find(material));
+                }
+                PackingSpec::RandomDense { count, radius, radius_spread, solid_fraction, material, box_walls: walls } => {
+                    let mat = find(material);
+                    let (x, r, side, _, _) =
+                        random_dense_packing(*count, radius.0 * lf, radius_spread.0, solid_fraction.0, 0.01, 5000, &mut st.rng);
+                    for (x, r) in x.into_iter().zip(r) {
+                        st.particles.push(x, r, materials[mat as usize].density, mat);
+                    }
+                    if let Some(w) = walls {
+                        box_walls.extend(box_of_walls(side, find(w)));
+                    }
+                }
+            }
         }
+        st.walls.extend(box_walls);
         st.probes = f.contact_traces.iter().map(|t| ContactProbe::new(t.a, t.b)).collect();
         for w in &f.walls {
             st.walls.push(Wall {

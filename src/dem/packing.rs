@@ -5,6 +5,7 @@
 use nalgebra::Vector3;
 
 use super::sim::SimState;
+use super::walls::{Wall, WallShape};
 
 /// A lattice packing in SI units.
 #[derive(Debug, Clone, PartialEq)]
@@ -127,4 +128,23 @@ pub fn random_dense_packing(
     let x = order.iter().map(|&i| x[i]).collect();
     let radii = order.iter().map(|&i| radii[i]).collect();
     (x, radii, side, worst, sweeps)
+}
+
+/// Six rigid half-space walls closing the cube [0, side]³ (names xmin … zmax), material `material`.
+pub fn box_of_walls(side: f64, material: u16) -> Vec<Wall> {
+    let mut walls = vec![];
+    for (k, axis) in [Vector3::x(), Vector3::y(), Vector3::z()].iter().enumerate() {
+        for (low, sign) in [(true, 1.0), (false, -1.0)] {
+            walls.push(Wall {
+                name: format!("{}{}", ["x", "y", "z"][k], if low { "min" } else { "max" }),
+                shape: WallShape::HalfSpace { normal: axis * sign },
+                position: if low { Vector3::zeros() } else { axis * side },
+                velocity: Vector3::zeros(),
+                material,
+                force: Vector3::zeros(),
+                displacement: Vector3::zeros(),
+            });
+        }
+    }
+    walls
 }

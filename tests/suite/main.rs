@@ -9,4 +9,5 @@ mod contact_laws;
 mod hertz;
 mod invariants;
 mod restitution;
+mod runner;
 mod stability;

@@ -1,0 +1,157 @@
+//! The headless runner and the scene format, end to end: every shipped scene runs, runs are
+//! bitwise reproducible (also across thread counts), bad scenes are refused with their
+//! location, a failed run keeps its outputs, and the ECS app obeys play/pause/step.
+
+use std::path::{Path, PathBuf};
+
+use shearlab::output::RunSummary;
+use shearlab::runner::{DemControl, DemStatus, headless_app, run_scene};
+use shearlab::scene::Scene;
+
+fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+/// A fresh output directory under the target dir (removed first).
+fn out_dir(name: &str) -> PathBuf {
+    let d = root().join("target").join("test-out").join(name);
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+fn scene_files(dir: &Path) -> Vec<PathBuf> {
+    let mut v: Vec<PathBuf> =
+        std::fs::read_dir(dir).unwrap().map(|e| e.unwrap().path()).filter(|p| p.extension().is_some_and(|e| e == "ron")).collect();
+    v.sort();
+    v
+}
+
+#[test]
+fn every_scene_in_scenes_runs() {
+    let files = scene_files(&root().join("scenes"));
+    assert!(files.len() >= 5, "scenes/ has {} files", files.len());
+    for f in files {
+        let scene = Scene::load(&f).unwrap_or_else(|e| panic!("{e}"));
+        let out = out_dir(&format!("scene-{}", f.file_stem().unwrap().to_string_lossy()));
+        let s = run_scene(&scene, &out, 1, false).unwrap_or_else(|e| panic!("{}: {e}", f.display()));
+        assert_eq!(s.status, "completed", "{}: {:?}", f.display(), s.error);
+        // Every listed output exists, the summary reads back, the time series has one row per
+        // output interval plus the initial one.
+        for o in &s.outputs {
+            assert!(out.join(o).is_file(), "{}: {o} missing", f.display());
+        }
+        let back: RunSummary = serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+        assert_eq!(back, s);
+        let rows = std::fs::read_to_string(out.join("timeseries.csv")).unwrap().lines().count() - 1;
+        let expected = (scene.duration() / scene.output_interval()).round() as usize + 1;
+        assert!(rows.abs_diff(expected) <= 1, "{}: {rows} rows, expected {expected}", f.display());
+        assert!(!out.read_dir().unwrap().any(|e| e.unwrap().path().to_string_lossy().contains(".partial")), "partial files left");
+    }
+}
+
+fn read(dir: &Path, name: &str) -> Vec<u8> {
+    std::fs::read(dir.join(name)).unwrap_or_else(|e| panic!("{}: {e}", dir.join(name).display()))
+}
+
+#[test]
+fn same_scene_twice_gives_identical_files_on_any_thread_count() {
+    // The tangential demonstration (history, sliding) and the dense box (1000 grains, walls,
+    // neighbour rebuilds, damping): traces and time series must match byte for byte.
+    for (name, file) in [("tangential", "fig4_5_tangential.ron"), ("dense", "dense_box.ron")] {
+        let scene = Scene::load(&root().join("scenes").join(file)).unwrap();
+        let runs: Vec<PathBuf> = [(1, "a"), (1, "b"), (2, "c")]
+            .iter()
+            .map(|(threads, tag)| {
+                let out = out_dir(&format!("det-{name}-{tag}"));
+                run_scene(&scene, &out, *threads, false).unwrap();
+                out
+            })
+            .collect();
+        for f in ["timeseries.csv", "contacts.csv", "trace.csv"] {
+            if !runs[0].join(f).exists() {
+                continue;
+            }
+            let a = read(&runs[0], f);
+            assert!(a.len() > 100, "{name}/{f} is nearly empty");
+            assert!(a == read(&runs[1], f), "{name}/{f}: two identical runs differ");
+            assert!(a == read(&runs[2], f), "{name}/{f}: one thread and two threads differ");
+        }
+    }
+}
+
+#[test]
+fn bad_scenes_are_refused_with_file_line_field_and_value() {
+    // Each fixture's first line: `// expect: a | b | ...`, substrings the error must contain.
+    let files = scene_files(&root().join("tests/bad_scenes"));
+    assert!(files.len() >= 8);
+    for f in files {
+        let text = std::fs::read_to_string(&f).unwrap();
+        let expect =
+            text.lines().next().and_then(|l| l.strip_prefix("// expect: ")).unwrap_or_else(|| panic!("{}: no expectation", f.display()));
+        let err = match Scene::load(&f) {
+            Err(e) => e.to_string(),
+            Ok(scene) => match scene.build(1) {
+                Err(e) => e.to_string(),
+                Ok(_) => panic!("{} was accepted", f.display()),
+            },
+        };
+        for part in expect.split(" | ") {
+            assert!(err.contains(part.trim()), "{}: error\n  {err}\nlacks\n  {part}", f.display());
+        }
+    }
+}
+
+#[test]
+fn failed_run_keeps_its_outputs_and_says_why() {
+    let scene = Scene::load(&root().join("tests/fixtures/unstable.ron")).unwrap();
+    let out = out_dir("unstable");
+    let s = run_scene(&scene, &out, 1, false).unwrap();
+    assert_eq!(s.status, "failed");
+    let err = s.error.clone().unwrap();
+    assert!(err.contains("energy grows without a source") && err.contains("particle 1"), "{err}");
+    assert!(s.steps < 1000, "the guard took {} steps", s.steps);
+    // Every row up to the failing step is there, the last one at that step.
+    let series = std::fs::read_to_string(out.join("timeseries.csv")).unwrap();
+    assert_eq!(series.lines().count() - 1, s.steps as usize + 1);
+    assert!(series.lines().last().unwrap().split(',').nth(1) == Some(&s.steps.to_string()));
+    assert!(out.join("trace.csv").is_file());
+    let back: RunSummary = serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(back.status, "failed");
+}
+
+#[test]
+fn app_plays_pauses_and_single_steps() {
+    let scene = Scene::load(&root().join("scenes/fig4_5_normal.ron")).unwrap();
+    let out = out_dir("app-control");
+    let mut app = headless_app(&scene, &out, 1, false).unwrap();
+    let step = |app: &bevy::app::App| app.world().resource::<DemStatus>().step;
+    // Play: ticks advance the clock until the next output (0.01 ms = 100 steps).
+    for _ in 0..5 {
+        app.update();
+    }
+    let played = step(&app);
+    assert!(played >= 100 && played % 100 == 0, "played to step {played}");
+    // Pause: nothing moves.
+    app.world_mut().resource_mut::<DemControl>().paused = true;
+    for _ in 0..3 {
+        app.update();
+    }
+    assert_eq!(step(&app), played);
+    // Single steps: exactly the number asked for.
+    app.world_mut().resource_mut::<DemControl>().single_steps = 7;
+    for _ in 0..3 {
+        app.update();
+    }
+    assert_eq!(step(&app), played + 7);
+    // Resume and finish.
+    app.world_mut().resource_mut::<DemControl>().paused = false;
+    for _ in 0..10_000 {
+        app.update();
+        if app.world().resource::<DemStatus>().finished {
+            break;
+        }
+    }
+    let status = app.world().resource::<DemStatus>();
+    assert!(status.finished && status.error.is_none());
+    assert_eq!(status.summary.as_ref().unwrap().steps, 25_000);
+}
