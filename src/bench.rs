@@ -63,7 +63,14 @@ pub fn bench_state(n: usize, seed: u64) -> SimState {
     let g = materials[0].shear_modulus();
     let dt = 0.1 * rayleigh_step(r0 * 0.9, materials[0].density, g, materials[0].poisson_ratio);
     let mut st = SimState::new(materials.clone(), dt, 0.1 * r0, seed);
-    let (x, radii, side, _, _) = random_dense_packing(n, r0, 0.1, 0.6, 0.01, 5000, &mut st.rng);
+    let t = Instant::now();
+    let (x, radii, side, worst, sweeps) = random_dense_packing(n, r0, 0.1, 0.6, 0.01, 5000, &mut st.rng);
+    let solid: f64 = radii.iter().map(|r| 4.0 / 3.0 * std::f64::consts::PI * r.powi(3)).sum();
+    eprintln!(
+        "packing: {n} grains, box solid fraction {:.3}, {sweeps} sweeps, largest overlap {worst:.4} r0, {:.1} s",
+        solid / side.powi(3),
+        t.elapsed().as_secs_f64()
+    );
     for (x, r) in x.into_iter().zip(radii) {
         st.particles.push(x, r, materials[0].density, 0);
     }

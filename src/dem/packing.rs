@@ -67,11 +67,12 @@ pub fn fill_lattice(state: &mut SimState, spec: &LatticePacking, material: u16) 
 
 /// A random dense packing by collective rearrangement: `n` spheres of radii uniform in
 /// r₀(1 ± spread) are dropped at random into the cube [0, side]³ sized for solid fraction φ,
-/// then every overlapping pair is pushed apart by its overlap (half to each, Jacobi sweeps
-/// through the cell grid) until no overlap exceeds `tolerance` × r₀ or `max_sweeps` is
-/// reached. Below random close packing (φ ≈ 0.64) this converges to a disordered packing
+/// then every overlapping pair is pushed apart by its overlap (half to each, Gauss–Seidel
+/// sweeps through the cell grid's pair list) until no overlap found in a sweep exceeds
+/// `tolerance` × r₀ or `max_sweeps` is reached. Below random close packing (φ ≈ 0.64) this converges to a disordered packing
 /// whose near-contacts keep small overlaps: a pre-stressed contact network. Returns
-/// (centres, radii, side, largest remaining overlap / r₀, sweeps).
+/// (centres, radii, side, largest remaining overlap / r₀, sweeps); the box's own solid
+/// fraction is Σ V_i / side³.
 pub fn random_dense_packing(
     n: usize,
     r0: f64,
@@ -84,39 +85,48 @@ pub fn random_dense_packing(
     use super::neighbor::CellGrid;
     let radii: Vec<f64> = (0..n).map(|_| r0 * (1.0 + spread * (2.0 * rng.uniform() - 1.0))).collect();
     let volume: f64 = radii.iter().map(|r| 4.0 / 3.0 * std::f64::consts::PI * r.powi(3)).sum::<f64>() / solid_fraction;
-    let side = volume.cbrt();
+    // Walls deplete the layer next to them (centres stay one radius away), so the bulk would
+    // have to be denser than φ, past jamming for small boxes: 0.15 r₀ is added on each face.
+    // The box's own fraction is then a little below φ (0.59 at 10 000 grains, 0.57 at 1 000).
+    let side = volume.cbrt() + 0.3 * r0;
     let mut x: Vec<Vector3<f64>> =
         radii.iter().map(|&r| Vector3::new(rng.range(r, side - r), rng.range(r, side - r), rng.range(r, side - r))).collect();
     let r_max = radii.iter().cloned().fold(0.0, f64::max);
     let mut grid = CellGrid::default();
-    let mut push = vec![Vector3::zeros(); n];
     let mut worst = f64::INFINITY;
     let mut sweeps = 0;
     while sweeps < max_sweeps {
         sweeps += 1;
-        grid.rebuild(&x, 2.0 * r_max);
+        // Gauss–Seidel: each pair is separated with the positions its predecessors in the
+        // (sorted, so deterministic) list left behind; converges far faster than Jacobi
+        // sweeps near jamming. The skin catches pairs that an earlier push brought closer.
+        grid.rebuild(&x, 2.0 * r_max + 0.1 * r0);
         worst = 0.0f64;
-        push.fill(Vector3::zeros());
-        for (i, j) in grid.candidate_pairs(&x, &radii, 0.0, None) {
+        for (i, j) in grid.candidate_pairs(&x, &radii, 0.1 * r0, None) {
             let (i, j) = (i as usize, j as usize);
             let d = x[j] - x[i];
             let dist = d.norm().max(1e-12 * r0);
             let overlap = radii[i] + radii[j] - dist;
+            if overlap <= 0.0 {
+                continue;
+            }
             worst = worst.max(overlap);
-            let shift = d / dist * (0.5 * overlap);
-            push[i] -= shift;
-            push[j] += shift;
+            let n = d / dist;
+            // Half the overlap each; what the box keeps i from taking goes to j.
+            let before = x[i];
+            x[i] -= n * (0.5 * overlap);
+            for a in 0..3 {
+                x[i][a] = x[i][a].clamp(radii[i], side - radii[i]);
+            }
+            let taken = (before - x[i]).dot(&n);
+            x[j] += n * (overlap - taken);
+            for a in 0..3 {
+                x[j][a] = x[j][a].clamp(radii[j], side - radii[j]);
+            }
         }
         worst /= r0;
         if worst <= tolerance {
             break;
-        }
-        for i in 0..n {
-            // Half the summed push: a grain squeezed from all sides must not overshoot.
-            x[i] += push[i] * 0.5;
-            for a in 0..3 {
-                x[i][a] = x[i][a].clamp(radii[i], side - radii[i]);
-            }
         }
     }
     // Number grains in space order (z, then y, then x slabs of one diameter), so grains that

@@ -40,6 +40,9 @@ use super::walls::{Wall, WallColliders};
 /// Contacts per task in the force loop, and per partial sum of the energy reductions.
 pub const PAIR_CHUNK: usize = 1024;
 
+/// Below this many particles every loop runs on the calling thread (see `Workspace::pool_for`).
+/// Measured with `shearlab bench`: at 1 000 grains two threads were 10 % slower than one.
+pub const PARALLEL_MIN_PARTICLES: usize = 4096;
 /// Particles per task in the integration loops, and per partial sum.
 pub const PARTICLE_CHUNK: usize = 256;
 /// The guard's threshold on the energy balance. The residual
@@ -221,6 +224,10 @@ struct JOut {
 }
 
 /// Hands out disjoint mutable sub-slices of one slice to parallel tasks.
+///
+/// It holds a raw pointer, not a borrow: the force pass creates it from a buffer, hands out
+/// ranges in pass 1 only, and reads the buffer through ordinary references in pass 2, after
+/// every pass-1 task has joined.
 struct DisjointSlices<T> {
     ptr: *mut T,
     len: usize,
@@ -286,7 +293,8 @@ struct Workspace {
     /// Velocities predicted at the end of the step (for the dashpots).
     v_end: Vec<Vector3<f64>>,
     w_end: Vec<Vector3<f64>>,
-    pool: Option<rayon::ThreadPool>,
+    /// The pool and the particle count from which it is used.
+    pool: Option<(rayon::ThreadPool, usize)>,
     /// `pair_start[i]..pair_start[i+1]`: the list entries with first grain i.
     pair_start: Vec<u32>,
     /// `j_pairs[j_start[j]..j_start[j+1]]`: the list entries with second grain j, ascending.
@@ -299,6 +307,13 @@ struct Workspace {
     /// What each wall contact gives its grain, written by the first force pass.
     wall_out: Vec<JOut>,
     stats: StepStats,
+}
+
+/// The thread pool, if the state is large enough to gain from it: below
+/// [`PARALLEL_MIN_PARTICLES`] the fork–join latency (tens of µs per parallel region on this
+/// 2-core machine) exceeds the work. Results are the same either way.
+fn pool_for(pool: &Option<(rayon::ThreadPool, usize)>, particles: usize) -> Option<&rayon::ThreadPool> {
+    pool.as_ref().filter(|(_, min)| particles >= *min).map(|(p, _)| p)
 }
 
 /// Read-only particle data the pair kernel needs.
@@ -486,7 +501,9 @@ impl Simulation {
             }
         }
         let pool = if threads > 1 {
-            Some(rayon::ThreadPoolBuilder::new().num_threads(threads).build().map_err(|e| SimError::Invalid(format!("thread pool: {e}")))?)
+            let pool =
+                rayon::ThreadPoolBuilder::new().num_threads(threads).build().map_err(|e| SimError::Invalid(format!("thread pool: {e}")))?;
+            Some((pool, PARALLEL_MIN_PARTICLES))
         } else {
             None
         };
@@ -540,6 +557,14 @@ impl Simulation {
         &self.ws.stats
     }
 
+    /// Uses the thread pool from `particles` grains on (default [`PARALLEL_MIN_PARTICLES`]);
+    /// tests set 0 to run the parallel path on small states.
+    pub fn set_parallel_threshold(&mut self, particles: usize) {
+        if let Some((_, min)) = &mut self.ws.pool {
+            *min = particles;
+        }
+    }
+
     /// Forces a neighbour rebuild before the next force evaluation (after editing radii or
     /// positions by hand).
     pub fn invalidate_neighbours(&mut self) {
@@ -586,7 +611,7 @@ impl Simulation {
         let ws = &mut self.ws;
         let p = &mut self.state.particles;
         let Particles { position, velocity, orientation, angular_velocity, rotation, radius, mass, inertia, force, torque, motion, .. } = p;
-        let (disp, growth) = match &ws.pool {
+        let (disp, growth) = match pool_for(&ws.pool, position.len()) {
             None => kick_drift_chunk(
                 dt,
                 position,
@@ -645,7 +670,7 @@ impl Simulation {
         ws.stats.rebuilds += 1;
         let r_max = p.radius.iter().cloned().fold(0.0, f64::max);
         ws.grid.rebuild(&p.position, 2.0 * r_max + st.skin);
-        let candidates = ws.grid.candidate_pairs(&p.position, &p.radius, st.skin, ws.pool.as_ref());
+        let candidates = ws.grid.candidate_pairs(&p.position, &p.radius, st.skin, pool_for(&ws.pool, p.len()));
         for &(i, j) in &candidates {
             ws.table.check(p.material[i as usize], p.material[j as usize]).map_err(|source| SimError::NoContactLaw {
                 a: i as usize,
@@ -746,6 +771,7 @@ impl Simulation {
             &mut st.particles;
         let view =
             View { x: position, v: velocity, w: angular_velocity, v_end: &ws.v_end, w_end: &ws.w_end, r: radius, m: mass, mat: material };
+        let n_particles = position.len();
         let table = &ws.table;
         let walls = &st.walls;
         let colliders = &ws.colliders;
@@ -855,7 +881,7 @@ impl Simulation {
                 totals[q] += x[q];
             }
         };
-        match &ws.pool {
+        match pool_for(&ws.pool, n_particles) {
             None => {
                 for (k, ((f, t), d)) in force.chunks_mut(c).zip(torque.chunks_mut(c)).zip(dissipated.chunks_mut(c)).enumerate() {
                     let (s, wp) = pass_i(k, f, t, d);

@@ -90,3 +90,42 @@ fn energy_balance_closes_for_a_dissipative_impact() {
     assert!(e.dissipated() > 0.1 * e.supplied(), "too little dissipation to test: {e:?}");
     assert!(e.balance_residual().abs() < 1e-3 * e.supplied(), "residual {:e} J of {:e} J: {e:?}", e.balance_residual(), e.supplied());
 }
+
+#[test]
+fn parallel_force_pass_matches_serial_bit_for_bit() {
+    // The benchmark workload at 1 500 grains (walls, Mindlin history, damping, rebuilds),
+    // with the pool forced on for this small state: every f64 of the state must agree.
+    let mut initial = shearlab::bench::bench_state(1500, 3);
+    // Stir it so grains travel past the skin and the lists are rebuilt with histories.
+    for i in 0..initial.particles.len() {
+        let rng = &mut initial.rng;
+        initial.particles.velocity[i] = Vector3::new(rng.range(-1.0, 1.0), rng.range(-1.0, 1.0), rng.range(-1.0, 1.0));
+    }
+    let run = |threads: usize| {
+        let mut sim = Simulation::new(initial.clone(), threads).unwrap();
+        sim.set_parallel_threshold(0);
+        sim.run_steps(800).unwrap();
+        assert!(sim.stats().rebuilds >= 2, "no neighbour rebuild happened: histories were not carried over");
+        sim.state
+    };
+    let (a, b) = (run(1), run(2));
+    let bits = |s: &SimState| -> Vec<u64> {
+        let p = &s.particles;
+        let mut v: Vec<u64> = vec![];
+        for i in 0..p.len() {
+            for x in [p.position[i], p.velocity[i], p.angular_velocity[i], p.force[i], p.torque[i], p.rotation[i]] {
+                v.extend(x.iter().map(|c| c.to_bits()));
+            }
+            v.push(p.dissipated[i].to_bits());
+        }
+        for c in &s.pairs {
+            v.extend(c.state.tangential_spring.iter().map(|c| c.to_bits()));
+            v.push(c.state.normal_force.to_bits());
+        }
+        v.push(s.energy.friction.to_bits());
+        v.push(s.energy.damping.to_bits());
+        v
+    };
+    assert!(a.contact_count().0 > 1000, "too few contacts to test: {:?}", a.contact_count());
+    assert!(bits(&a) == bits(&b), "one and two threads differ");
+}
