@@ -169,10 +169,10 @@ fn write_outputs(
     let sim = &sim.0;
     let ending = clock.at_end(sim) || status.error.is_some();
     if (clock.due(sim) || ending) && clock.last_output_step != Some(sim.state.step) {
-        if let Some(out) = rec.outputs.as_mut() {
-            if let Err(e) = out.record(sim) {
-                status.error.get_or_insert(format!("writing outputs: {e}"));
-            }
+        if let Some(out) = rec.outputs.as_mut()
+            && let Err(e) = out.record(sim)
+        {
+            status.error.get_or_insert(format!("writing outputs: {e}"));
         }
         clock.last_output_step = Some(sim.state.step);
     }

@@ -523,15 +523,15 @@ impl Scene {
             if f.materials[..k].iter().any(|o| o.name == m.name) {
                 return Err(self.error_at("name", k, format!("materials[{k}].name"), format!("\"{}\" is defined twice", m.name)));
             }
-            if let Some(mu_d) = m.dynamic_friction {
-                if mu_d.0 > m.static_friction.0 {
-                    return Err(self.error_at(
-                        "dynamic_friction",
-                        f.materials[..k].iter().filter(|o| o.dynamic_friction.is_some()).count(),
-                        format!("materials[{k}].dynamic_friction"),
-                        format!("{} exceeds static_friction {}", mu_d.0, m.static_friction.0),
-                    ));
-                }
+            if let Some(mu_d) = m.dynamic_friction
+                && mu_d.0 > m.static_friction.0
+            {
+                return Err(self.error_at(
+                    "dynamic_friction",
+                    f.materials[..k].iter().filter(|o| o.dynamic_friction.is_some()).count(),
+                    format!("materials[{k}].dynamic_friction"),
+                    format!("{} exceeds static_friction {}", mu_d.0, m.static_friction.0),
+                ));
             }
             if m.normal_law == NormalLawKind::Linear && m.linear_stiffness.is_none() && !m.rigid {
                 return Err(self.error_at(
@@ -592,10 +592,10 @@ impl Scene {
         for (k, w) in f.walls.iter().enumerate() {
             self.material_index(&w.material, "material", occurrence, format!("walls[{k}].material"))?;
             occurrence += 1;
-            if let WallShapeSpec::HalfSpace { normal } = w.shape {
-                if vec3(normal, 1.0).norm() == 0.0 {
-                    return Err(self.error_at("normal", k, format!("walls[{k}].shape.normal"), "must not be zero".into()));
-                }
+            if let WallShapeSpec::HalfSpace { normal } = w.shape
+                && vec3(normal, 1.0).norm() == 0.0
+            {
+                return Err(self.error_at("normal", k, format!("walls[{k}].shape.normal"), "must not be zero".into()));
             }
         }
         let n = f.particles.len();
@@ -705,7 +705,7 @@ impl Scene {
         let mut st = SimState::new(materials.clone(), 1.0, 0.0, f.seed);
         st.gravity = vec3(f.gravity, u.factor(Dim::Acceleration));
         st.allow_above_critical = f.allow_above_critical;
-        let find = |name: &str| f.materials.iter().position(|m| &m.name == name).expect("checked") as u16;
+        let find = |name: &str| f.materials.iter().position(|m| m.name == name).expect("checked") as u16;
         for p in &f.particles {
             let mat = find(&p.material);
             let i = st.particles.push(vec3(p.position, lf), p.radius.0 * lf, materials[mat as usize].density, mat);

@@ -115,14 +115,10 @@ pub fn random_dense_packing(
             // Half the overlap each; what the box keeps i from taking goes to j.
             let before = x[i];
             x[i] -= n * (0.5 * overlap);
-            for a in 0..3 {
-                x[i][a] = x[i][a].clamp(radii[i], side - radii[i]);
-            }
+            clamp_into_box(&mut x[i], radii[i], side);
             let taken = (before - x[i]).dot(&n);
             x[j] += n * (overlap - taken);
-            for a in 0..3 {
-                x[j][a] = x[j][a].clamp(radii[j], side - radii[j]);
-            }
+            clamp_into_box(&mut x[j], radii[j], side);
         }
         worst /= r0;
         if worst <= tolerance {
@@ -138,6 +134,13 @@ pub fn random_dense_packing(
     let x = order.iter().map(|&i| x[i]).collect();
     let radii = order.iter().map(|&i| radii[i]).collect();
     (x, radii, side, worst, sweeps)
+}
+
+/// Moves a centre back into [r, side − r]³.
+fn clamp_into_box(x: &mut Vector3<f64>, r: f64, side: f64) {
+    for c in x.iter_mut() {
+        *c = c.clamp(r, side - r);
+    }
 }
 
 /// Six rigid half-space walls closing the cube [0, side]³ (names xmin … zmax), material `material`.

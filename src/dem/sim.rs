@@ -495,10 +495,11 @@ impl Simulation {
             }
         }
         let critical = critical_time_step(&state, &table);
-        if let Some(limit) = critical.smallest() {
-            if state.dt > limit.dt && !state.allow_above_critical {
-                return Err(SimError::TimeStepAboveCritical { dt: state.dt, critical: limit.dt, mode: limit.mode });
-            }
+        if let Some(limit) = critical.smallest()
+            && state.dt > limit.dt
+            && !state.allow_above_critical
+        {
+            return Err(SimError::TimeStepAboveCritical { dt: state.dt, critical: limit.dt, mode: limit.mode });
         }
         let pool = if threads > 1 {
             let pool =

@@ -40,10 +40,10 @@ impl CriticalStep {
     /// The smallest limit, s, and its mode; `None` if the state has nothing that oscillates.
     pub fn smallest(&self) -> Option<StepLimit> {
         let mut best = self.springs.first().cloned();
-        if let Some(r) = self.rayleigh {
-            if best.as_ref().is_none_or(|b| r < b.dt) {
-                best = Some(StepLimit { dt: r, mode: "Rayleigh wave step".into() });
-            }
+        if let Some(r) = self.rayleigh
+            && best.as_ref().is_none_or(|b| r < b.dt)
+        {
+            best = Some(StepLimit { dt: r, mode: "Rayleigh wave step".into() });
         }
         best
     }

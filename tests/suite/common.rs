@@ -89,14 +89,14 @@ pub fn record_impact(
         if start.is_none() && d > 0.0 && prev_d <= 0.0 {
             start = Some(prev_t + (t - prev_t) * (-prev_d) / (d - prev_d));
         }
-        if start.is_some() {
+        if let Some(t0) = start {
             out.peak_overlap = out.peak_overlap.max(d);
             let f = force(sim);
             out.peak_force = out.peak_force.max(f);
             out.impulse += f * (t - prev_t);
             if d <= 0.0 && prev_d > 0.0 {
                 let end = prev_t + (t - prev_t) * prev_d / (prev_d - d);
-                out.duration = end - start.unwrap();
+                out.duration = end - t0;
                 return out;
             }
         }

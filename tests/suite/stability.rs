@@ -46,7 +46,7 @@ fn resting_grain(dt_factor: f64) -> (SimState, f64) {
 fn guard_stops_a_run_above_the_limit() {
     let (st, _) = resting_grain(1.05);
     let mut sim = Simulation::new(st, 1).unwrap();
-    let err = sim.run_steps(5000).err().expect("the guard must stop the run");
+    let err = sim.run_steps(5000).expect_err("the guard must stop the run");
     let msg = err.to_string();
     match err {
         SimError::EnergyGrowth { particle, step, .. } => {
@@ -69,7 +69,7 @@ fn run_below_the_limit_stays_bounded() {
         let overlap = 2.0 * p.radius[0] - (p.position[1] - p.position[0]).norm();
         // Verlet's oscillation about δ_eq keeps its amplitude (0.5 δ_eq) up to the factor
         // 1/√(1 − (ωΔt/2)²) ≈ 3.2 at 0.95 of the limit: the overlap stays within (−1, 3) δ_eq.
-        assert!(overlap > -1.0 * delta_eq && overlap < 3.0 * delta_eq, "overlap {overlap:e} at step {}", sim.state.step);
+        assert!(overlap > -delta_eq && overlap < 3.0 * delta_eq, "overlap {overlap:e} at step {}", sim.state.step);
     }
 }
 
@@ -79,6 +79,6 @@ fn nan_in_the_state_is_caught_and_named() {
     let mut sim = Simulation::new(st, 1).unwrap();
     sim.run_steps(10).unwrap();
     sim.state.particles.velocity[1].y = f64::NAN;
-    let err = sim.step().err().expect("NaN must stop the run");
+    let err = sim.step().expect_err("NaN must stop the run");
     assert!(matches!(err, SimError::NonFinite { particle: 1, step: 11, .. }), "{err}");
 }
