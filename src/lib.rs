@@ -4,6 +4,7 @@
 //! - [`scene`]: scene files (RON, `version: 1`) and their conversion into a simulation.
 //! - [`output`]: run outputs (summary, time series, traces, contact curves), written atomically.
 //! - [`runner`]: the headless Bevy app that steps the core as ECS systems.
+//! - [`recording`]: rerun recordings (one schema, the ECS plugin, the reader).
 //! - [`chart`]: PNG line charts.
 //! - [`bench`]: the throughput benchmark.
 
@@ -11,6 +12,8 @@ pub mod bench;
 pub mod chart;
 pub mod dem;
 pub mod output;
+#[cfg(feature = "recording")]
+pub mod recording;
 #[cfg(feature = "ecs")]
 pub mod runner;
 pub mod scene;

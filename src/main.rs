@@ -28,7 +28,27 @@ enum Command {
         /// No progress bar.
         #[arg(long)]
         quiet: bool,
+        /// Record to this .rrd file (open it with `rerun FILE`, viewer 0.36).
+        #[arg(long)]
+        rrd: Option<PathBuf>,
+        /// Record to a viewer started on this machine (`rerun` on PATH).
+        #[arg(long)]
+        spawn: bool,
+        /// Record to a running viewer, e.g. rerun+http://127.0.0.1:9876/proxy.
+        #[arg(long)]
+        connect: Option<String>,
+        /// Record every k-th output row (bounds the size of long runs).
+        #[arg(long, default_value_t = 1)]
+        record_every: u64,
+        /// Log the contact force network on every k-th recorded frame.
+        #[arg(long, default_value_t = 5)]
+        contacts_every: u64,
+        /// Per-grain field that colours the grains in the recording.
+        #[arg(long, value_enum, default_value_t = shearlab::recording::ColorBy::Speed)]
+        color_by: shearlab::recording::ColorBy,
     },
+    /// Decode a recording and list its entities, components, rows and step ranges.
+    Inspect { recording: PathBuf },
     /// Parse a scene, build its state and print the time step and its critical limits.
     Check { scene: PathBuf },
     /// Throughput benchmark: particle-steps per second of a dense packing.
@@ -60,12 +80,35 @@ fn main() -> ExitCode {
 
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
-        Command::Run { scene, out, threads, quiet } => {
+        Command::Run { scene, out, threads, quiet, rrd, spawn, connect, record_every, contacts_every, color_by } => {
+            use shearlab::recording::{RecordingOptions, Sink};
             let scene = shearlab::scene::Scene::load(&scene)?;
-            let summary = shearlab::runner::run_scene(&scene, &out, threads, !quiet)?;
+            let mut app = shearlab::runner::headless_app(&scene, &out, threads, !quiet)?;
+            let sinks: Vec<Sink> =
+                [rrd.map(Sink::File), spawn.then_some(Sink::Spawn), connect.map(Sink::Connect)].into_iter().flatten().collect();
+            if sinks.len() > 1 {
+                anyhow::bail!("choose one of --rrd, --spawn, --connect");
+            }
+            if let Some(sink) = sinks.into_iter().next() {
+                shearlab::recording::attach(
+                    &mut app,
+                    &scene,
+                    RecordingOptions { sink, every: record_every, contact_every: contacts_every, color_by },
+                )?;
+            }
+            let summary = shearlab::runner::run_to_end(app, &out)?;
             println!("{}", serde_json::to_string_pretty(&summary)?);
             if let Some(e) = &summary.error {
                 anyhow::bail!("the run stopped at step {}: {e} (outputs so far are in {})", summary.steps, out.display());
+            }
+            Ok(())
+        }
+        Command::Inspect { recording } => {
+            let contents = shearlab::recording::read_recording(&recording)?;
+            println!("{}: {} bytes, {} entities", recording.display(), contents.bytes, contents.entities.len());
+            for (path, e) in &contents.entities {
+                let steps = e.steps.map_or("static".to_string(), |(a, b)| format!("steps {a}..{b}"));
+                println!("  {path:<32} {:>6} rows  {steps:<18} {}", e.rows, e.components.iter().cloned().collect::<Vec<_>>().join(", "));
             }
             Ok(())
         }

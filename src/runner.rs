@@ -156,7 +156,8 @@ fn publish_status(sim: Res<DemSimulation>, mut status: ResMut<DemStatus>) {
     status.contacts = st.contact_count().0;
 }
 
-fn write_outputs(
+/// Writes output rows when due, the progress line and, at the end, the summary.
+pub fn write_outputs(
     sim: Res<DemSimulation>,
     mut clock: ResMut<DemClock>,
     mut rec: ResMut<DemRecorder>,
@@ -222,8 +223,9 @@ fn print_progress(sim: &Simulation, clock: &DemClock, wall: f64, done: bool) {
     }
 }
 
-/// Builds the headless app for `scene`, writing into `out`. Each `app.update()` runs one
-/// tick; `DemStatus::finished` says when the run is over.
+/// Builds the headless app for `scene`, writing into `out`. More plugins (the recording) may
+/// be added; then [`finish_plugins`] (or [`run_to_end`]) readies it, and each `app.update()`
+/// runs one tick; `DemStatus::finished` says when the run is over.
 pub fn headless_app(scene: &Scene, out: &Path, threads: usize, progress: bool) -> Result<App, RunError> {
     let sim = scene.build(threads).map_err(RunError::Scene)?;
     let outputs = RunOutputs::create(out, scene, &sim).map_err(|e| RunError::Io(out.into(), e))?;
@@ -248,8 +250,6 @@ pub fn headless_app(scene: &Scene, out: &Path, threads: usize, progress: bool) -
             progress: progress.then(Instant::now),
         })
         .insert_resource(DemSimulation(sim));
-    app.finish();
-    app.cleanup();
     Ok(app)
 }
 
@@ -265,7 +265,20 @@ pub enum RunError {
 /// Runs `scene` headless to its end and returns the summary (which carries the error if the
 /// run stopped early; its outputs are complete up to that step).
 pub fn run_scene(scene: &Scene, out: &Path, threads: usize, progress: bool) -> Result<RunSummary, RunError> {
-    let mut app = headless_app(scene, out, threads, progress)?;
+    run_to_end(headless_app(scene, out, threads, progress)?, out)
+}
+
+/// Completes plugin set-up (`App::finish`, `App::cleanup`) once all plugins are added.
+pub fn finish_plugins(app: &mut App) {
+    if app.plugins_state() != bevy::app::PluginsState::Cleaned {
+        app.finish();
+        app.cleanup();
+    }
+}
+
+/// Updates `app` until the run is finished and returns its summary.
+pub fn run_to_end(mut app: App, out: &Path) -> Result<RunSummary, RunError> {
+    finish_plugins(&mut app);
     loop {
         app.update();
         let status = app.world().resource::<DemStatus>();

@@ -8,6 +8,7 @@ mod common;
 mod contact_laws;
 mod hertz;
 mod invariants;
+mod recording;
 mod restitution;
 mod runner;
 mod stability;

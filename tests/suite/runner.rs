@@ -124,6 +124,7 @@ fn app_plays_pauses_and_single_steps() {
     let scene = Scene::load(&root().join("scenes/fig4_5_normal.ron")).unwrap();
     let out = out_dir("app-control");
     let mut app = headless_app(&scene, &out, 1, false).unwrap();
+    shearlab::runner::finish_plugins(&mut app);
     let step = |app: &bevy::app::App| app.world().resource::<DemStatus>().step;
     // Play: ticks advance the clock until the next output (0.01 ms = 100 steps).
     for _ in 0..5 {

@@ -1,0 +1,461 @@
+//! rerun recordings: one logging schema for everything a run produces, the ECS plugin that
+//! logs it, and the reader that decodes a recording back (tests, `shearlab inspect`).
+//!
+//! An adapter over the core: the core never imports rerun. Entity paths are the constants
+//! below; the README lists them with archetype, cadence and unit. Two timelines: `step`
+//! (sequence) and `sim_time` (seconds). Static data (scene text, parameters, the legend of the
+//! colour scale) is logged once.
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::io::BufReader;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use bevy::prelude::*;
+use rerun::external::arrow::array::Float64Array;
+use rerun::external::re_log_encoding::DecoderApp;
+use rerun::log::{Chunk, LogMsg};
+use rerun::{AsComponents, RecordingStream};
+use serde::Serialize;
+
+use crate::dem::{Simulation, WallShape};
+use crate::runner::{DemClock, DemSimulation, DemStatus, DemSystems, write_outputs};
+use crate::scene::Scene;
+
+/// Scene file text, markdown (static).
+pub const SCENE_FILE: &str = "scene/file";
+/// Scene parameters: seed, version, time step, critical step, counts (static, markdown).
+pub const SCENE_PARAMETERS: &str = "scene/parameters";
+/// Grains: positions (m), radii (m), colours by the chosen field, and the raw per-grain
+/// fields as extra values (see [`GRAIN_FIELDS`]).
+pub const GRAINS: &str = "world/grains";
+/// Walls and platens, one child entity per wall (`world/walls/<name>`), as boxes.
+pub const WALLS: &str = "world/walls";
+/// Contact force network: one segment between centres per touching pair, radius ∝ f_n.
+pub const CONTACT_NETWORK: &str = "world/contacts";
+/// Energies, J: `plots/energy/{kinetic, elastic, friction, damping, dissipated, residual}`.
+pub const ENERGY: &str = "plots/energy";
+/// Touching contacts: `plots/contacts/{pairs, walls}`.
+pub const CONTACTS: &str = "plots/contacts";
+/// Force of the grains on each wall, N: `plots/walls/<name>/{fx, fy, fz}`.
+pub const WALL_FORCES: &str = "plots/walls";
+/// The name of the step timeline (sequence).
+pub const STEP: &str = "step";
+/// The name of the simulated-time timeline (seconds).
+pub const SIM_TIME: &str = "sim_time";
+
+/// Per-grain fields logged as extra values on [`GRAINS`] (so the viewer shows numbers), and
+/// the choices for the colour: (name, unit).
+pub const GRAIN_FIELDS: [(&str, &str); 5] =
+    [("speed", "m/s"), ("spin", "rad/s"), ("rotation", "rad"), ("dissipated", "J"), ("coordination", "contacts")];
+
+/// Which per-grain field sets the colour (viridis, from its minimum to its maximum in the frame).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, clap::ValueEnum)]
+pub enum ColorBy {
+    /// |v|, m/s.
+    #[default]
+    Speed,
+    /// |ω|, rad/s.
+    Spin,
+    /// |ϕ̄|, the accumulated rotation, rad.
+    Rotation,
+    /// Frictionally dissipated energy, J (the band marker of Fig 5.7).
+    Dissipated,
+    /// Number of touching contacts (grains and walls).
+    Coordination,
+}
+
+impl ColorBy {
+    fn index(self) -> usize {
+        self as usize
+    }
+}
+
+/// Where a recording goes.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Sink {
+    /// An .rrd file.
+    File(PathBuf),
+    /// A viewer started on this machine (`rerun` on PATH).
+    Spawn,
+    /// A running viewer, e.g. `rerun+http://127.0.0.1:9876/proxy`.
+    Connect(String),
+}
+
+/// How a run is recorded.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RecordingOptions {
+    pub sink: Sink,
+    /// Log every k-th output row (1 = every row). Bounds the size of long runs.
+    pub every: u64,
+    /// Log the contact network on every k-th logged frame.
+    pub contact_every: u64,
+    pub color_by: ColorBy,
+}
+
+impl Default for RecordingOptions {
+    fn default() -> Self {
+        Self { sink: Sink::File("out/run.rrd".into()), every: 1, contact_every: 5, color_by: ColorBy::Speed }
+    }
+}
+
+/// Why a recording could not be written or read.
+#[derive(Debug, thiserror::Error)]
+pub enum RecordingError {
+    #[error("recording: {0}")]
+    Stream(String),
+    #[error("{path}: not a rerun recording: {reason}")]
+    NotARecording { path: String, reason: String },
+    #[error("{path}: damaged recording: {reason}")]
+    Damaged { path: String, reason: String },
+    #[error("{path}: {source}")]
+    Io { path: String, source: std::io::Error },
+}
+
+/// The live recording of a run: a resource of the ECS app.
+#[derive(Resource)]
+pub struct DemRecording {
+    rec: RecordingStream,
+    options: RecordingOptions,
+    frames: u64,
+    rows_seen: u64,
+    last_step: Option<u64>,
+    /// Wall-clock seconds spent logging (the overhead the README reports).
+    pub seconds: f64,
+}
+
+/// Logs every output frame of the run to rerun (see the module documentation). Add it after
+/// [`crate::runner::DemPlugin`] with a [`DemRecording`] resource; it logs after
+/// `write_outputs` in [`DemSystems::Output`], so a recorded frame is also a row of the CSVs.
+pub struct RecordingPlugin;
+
+impl Plugin for RecordingPlugin {
+    fn build(&self, app: &mut App) {
+        app.add_systems(FixedUpdate, record_frame.in_set(DemSystems::Output).after(write_outputs));
+    }
+}
+
+/// The default layout: the 3-D view beside energy, wall-force and contact plots.
+fn blueprint() -> rerun::blueprint::Blueprint {
+    use rerun::blueprint::{Blueprint, Horizontal, Spatial3DView, TimeSeriesView, Vertical};
+    Blueprint::new(
+        Horizontal::new([
+            Spatial3DView::new("grains").with_origin("/world").into(),
+            Vertical::new([
+                TimeSeriesView::new("energy (J)").with_origin(format!("/{ENERGY}")).into(),
+                TimeSeriesView::new("wall forces (N)").with_origin(format!("/{WALL_FORCES}")).into(),
+                TimeSeriesView::new("contacts").with_origin(format!("/{CONTACTS}")).into(),
+            ])
+            .into(),
+        ])
+        .with_column_shares([3.0, 2.0]),
+    )
+}
+
+impl DemRecording {
+    /// Opens the sink, sends the blueprint and logs the static scene data.
+    pub fn start(scene: &Scene, sim: &Simulation, options: RecordingOptions) -> Result<Self, RecordingError> {
+        let err = |e: &dyn std::fmt::Display| RecordingError::Stream(e.to_string());
+        let builder = rerun::RecordingStreamBuilder::new("shearlab")
+            .recording_name(if scene.file.name.is_empty() { scene.path.display().to_string() } else { scene.file.name.clone() })
+            .enabled(true)
+            .with_blueprint(blueprint());
+        let rec = match &options.sink {
+            Sink::File(p) => {
+                if let Some(dir) = p.parent().filter(|d| !d.as_os_str().is_empty()) {
+                    std::fs::create_dir_all(dir).map_err(|e| RecordingError::Io { path: dir.display().to_string(), source: e })?;
+                }
+                builder.save(p).map_err(|e| err(&e))?
+            }
+            Sink::Spawn => builder.spawn().map_err(|e| err(&e))?,
+            Sink::Connect(url) => builder.connect_grpc_opts(url.clone()).map_err(|e| err(&e))?,
+        };
+        rec.log_static(SCENE_FILE, &rerun::TextDocument::from_markdown(format!("```ron\n{}\n```", scene.text))).map_err(|e| err(&e))?;
+        let st = &sim.state;
+        let critical = sim.critical_time_step().smallest();
+        let params = format!(
+            "| parameter | value |\n|---|---|\n| scene | `{}` |\n| scene hash | `{}` |\n| shearlab | {} |\n| seed | {} |\n| particles | {} |\n| walls | {} |\n| Δt | {:e} s |\n| critical Δt | {} |\n| duration | {:e} s |\n| output interval | {:e} s |\n| colour | {:?} |\n",
+            scene.path.display(),
+            crate::scene::text_hash(&scene.text),
+            env!("CARGO_PKG_VERSION"),
+            scene.file.seed,
+            st.particles.len(),
+            st.walls.len(),
+            st.dt,
+            critical.map_or("-".to_string(), |c| format!("{:e} s ({})", c.dt, c.mode)),
+            scene.duration(),
+            scene.output_interval(),
+            options.color_by,
+        );
+        rec.log_static(SCENE_PARAMETERS, &rerun::TextDocument::from_markdown(params)).map_err(|e| err(&e))?;
+        for (name, path) in [
+            ("kinetic", "kinetic"),
+            ("elastic", "elastic"),
+            ("friction", "friction"),
+            ("damping", "damping"),
+            ("dissipated", "dissipated"),
+            ("balance residual", "residual"),
+        ] {
+            rec.log_static(format!("{ENERGY}/{path}"), &rerun::SeriesLines::new().with_names([name])).map_err(|e| err(&e))?;
+        }
+        Ok(Self { rec, options, frames: 0, rows_seen: 0, last_step: None, seconds: 0.0 })
+    }
+
+    /// Logs one frame of the state.
+    pub fn log_frame(&mut self, sim: &Simulation) -> Result<(), RecordingError> {
+        let err = |e: &dyn std::fmt::Display| RecordingError::Stream(e.to_string());
+        let st = &sim.state;
+        let rec = &self.rec;
+        rec.set_time_sequence(STEP, st.step as i64);
+        rec.set_duration_secs(SIM_TIME, st.time.max(0.0));
+        let p = &st.particles;
+        let n = p.len();
+        let mut coordination = vec![0.0f64; n];
+        for c in st.pairs.iter().filter(|c| c.state.touching) {
+            coordination[c.i as usize] += 1.0;
+            coordination[c.j as usize] += 1.0;
+        }
+        for c in st.wall_contacts.iter().filter(|c| c.state.touching) {
+            coordination[c.grain as usize] += 1.0;
+        }
+        let fields: [Vec<f64>; 5] = [
+            p.velocity.iter().map(|v| v.norm()).collect(),
+            p.angular_velocity.iter().map(|w| w.norm()).collect(),
+            p.rotation.iter().map(|r| r.norm()).collect(),
+            p.dissipated.clone(),
+            coordination,
+        ];
+        let shown = &fields[self.options.color_by.index()];
+        let (lo, hi) = shown.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &v| (a.min(v), b.max(v)));
+        let colors: Vec<[u8; 3]> = shown.iter().map(|&v| viridis(if hi > lo { (v - lo) / (hi - lo) } else { 0.5 })).collect();
+        let points = rerun::Points3D::new(p.position.iter().map(|x| [x.x as f32, x.y as f32, x.z as f32]))
+            .with_radii(p.radius.iter().map(|&r| r as f32))
+            .with_colors(colors);
+        let mut extras = rerun::AnyValues::default()
+            .with_component_from_data("id", Arc::new(Float64Array::from((0..n).map(|i| i as f64).collect::<Vec<_>>())));
+        for ((name, _), values) in GRAIN_FIELDS.iter().zip(fields) {
+            extras = extras.with_component_from_data(*name, Arc::new(Float64Array::from(values)));
+        }
+        rec.log(GRAINS, &[&points as &dyn AsComponents, &extras]).map_err(|e| err(&e))?;
+        self.log_walls(sim).map_err(|e| err(&e))?;
+        if self.frames % self.options.contact_every.max(1) == 0 {
+            self.log_contact_network(sim).map_err(|e| err(&e))?;
+        }
+        let e = &st.energy;
+        for (path, v) in [
+            ("kinetic", e.kinetic),
+            ("elastic", e.elastic),
+            ("friction", e.friction),
+            ("damping", e.damping),
+            ("dissipated", e.dissipated()),
+            ("residual", e.balance_residual()),
+        ] {
+            rec.log(format!("{ENERGY}/{path}"), &rerun::Scalars::single(v)).map_err(|e| err(&e))?;
+        }
+        let (pairs, walls) = st.contact_count();
+        rec.log(format!("{CONTACTS}/pairs"), &rerun::Scalars::single(pairs as f64)).map_err(|e| err(&e))?;
+        rec.log(format!("{CONTACTS}/walls"), &rerun::Scalars::single(walls as f64)).map_err(|e| err(&e))?;
+        for w in &st.walls {
+            for (axis, v) in ["fx", "fy", "fz"].iter().zip(w.force.iter()) {
+                rec.log(format!("{WALL_FORCES}/{}/{axis}", w.name), &rerun::Scalars::single(*v)).map_err(|e| err(&e))?;
+            }
+        }
+        self.frames += 1;
+        Ok(())
+    }
+
+    fn log_walls(&self, sim: &Simulation) -> rerun::RecordingStreamResult<()> {
+        let st = &sim.state;
+        // Half-spaces are drawn as slabs as large as the grains' bounding box, one mean
+        // radius thick, on the solid side.
+        let (lo, hi) = st
+            .particles
+            .position
+            .iter()
+            .fold((nalgebra::Vector3::repeat(f64::INFINITY), nalgebra::Vector3::repeat(f64::NEG_INFINITY)), |(a, b), x| {
+                (a.inf(x), b.sup(x))
+            });
+        let size = (hi - lo).norm().max(1e-9);
+        let thickness = st.particles.radius.iter().sum::<f64>() / st.particles.len().max(1) as f64;
+        for w in &st.walls {
+            let (center, half, rotation) = match w.shape {
+                WallShape::Cuboid { half_extents } => (w.position, half_extents, rerun::Quaternion::IDENTITY),
+                WallShape::HalfSpace { normal } => {
+                    let n = normal.normalize();
+                    let rot = nalgebra::UnitQuaternion::rotation_between(&nalgebra::Vector3::z(), &n)
+                        .unwrap_or_else(|| nalgebra::UnitQuaternion::from_axis_angle(&nalgebra::Vector3::x_axis(), std::f64::consts::PI));
+                    let q = rot.into_inner();
+                    (
+                        w.position - n * (0.5 * thickness),
+                        nalgebra::Vector3::new(0.6 * size, 0.6 * size, 0.5 * thickness),
+                        rerun::Quaternion::from_xyzw([q.i as f32, q.j as f32, q.k as f32, q.w as f32]),
+                    )
+                }
+            };
+            self.rec.log(
+                format!("{WALLS}/{}", w.name),
+                &rerun::Boxes3D::from_centers_and_half_sizes(
+                    [[center.x as f32, center.y as f32, center.z as f32]],
+                    [[half.x as f32, half.y as f32, half.z as f32]],
+                )
+                .with_quaternions([rotation])
+                .with_colors([[150u8, 150, 160, 60]])
+                .with_labels([w.name.as_str()]),
+            )?;
+        }
+        Ok(())
+    }
+
+    fn log_contact_network(&self, sim: &Simulation) -> rerun::RecordingStreamResult<()> {
+        let st = &sim.state;
+        let p = &st.particles;
+        let touching: Vec<_> = st.pairs.iter().filter(|c| c.state.touching).collect();
+        let f_max = touching.iter().map(|c| c.state.normal_force).fold(0.0, f64::max);
+        let r_mean = p.radius.iter().sum::<f64>() / p.len().max(1) as f64;
+        let f32x3 = |v: &nalgebra::Vector3<f64>| [v.x as f32, v.y as f32, v.z as f32];
+        let strips: Vec<Vec<[f32; 3]>> =
+            touching.iter().map(|c| vec![f32x3(&p.position[c.i as usize]), f32x3(&p.position[c.j as usize])]).collect();
+        let scale = |c: &&crate::dem::contact::PairContact| if f_max > 0.0 { c.state.normal_force / f_max } else { 0.0 };
+        let radii: Vec<f32> = touching.iter().map(|c| (0.4 * r_mean * scale(c)) as f32).collect();
+        let colors: Vec<[u8; 3]> = touching.iter().map(|c| viridis(scale(c))).collect();
+        let forces = Arc::new(Float64Array::from(touching.iter().map(|c| c.state.normal_force).collect::<Vec<_>>()));
+        let network = rerun::LineStrips3D::new(strips).with_radii(radii).with_colors(colors);
+        let extras = rerun::AnyValues::default().with_component_from_data("normal_force", forces);
+        self.rec.log(CONTACT_NETWORK, &[&network as &dyn AsComponents, &extras])
+    }
+
+    /// Flushes and writes the file footer: the recording is complete.
+    pub fn finish(&mut self) -> Result<(), RecordingError> {
+        self.rec.flush_blocking().map_err(|e| RecordingError::Stream(e.to_string()))?;
+        self.rec.finalize_deferred_sinks();
+        Ok(())
+    }
+}
+
+/// Adds the recording of `scene` to a headless app built by
+/// [`crate::runner::headless_app`]: opens the sink, logs the static data and the first frame's
+/// context, and installs [`RecordingPlugin`].
+pub fn attach(app: &mut App, scene: &Scene, options: RecordingOptions) -> Result<(), RecordingError> {
+    let recording = DemRecording::start(scene, &app.world().resource::<DemSimulation>().0, options)?;
+    app.insert_resource(recording).add_plugins(RecordingPlugin);
+    Ok(())
+}
+
+fn record_frame(sim: Res<DemSimulation>, clock: Res<DemClock>, mut status: ResMut<DemStatus>, mut r: ResMut<DemRecording>) {
+    let sim = &sim.0;
+    let t0 = std::time::Instant::now();
+    if clock.last_output_step == Some(sim.state.step) && r.last_step != Some(sim.state.step) {
+        r.last_step = Some(sim.state.step);
+        let every = r.options.every.max(1);
+        // Every k-th output row, and always the last one.
+        if r.rows_seen % every == 0 || status.finished {
+            if let Err(e) = r.log_frame(sim) {
+                status.error.get_or_insert(e.to_string());
+            }
+        }
+        r.rows_seen += 1;
+    }
+    if status.finished {
+        if let Err(e) = r.finish() {
+            status.error.get_or_insert(e.to_string());
+        }
+    }
+    r.seconds += t0.elapsed().as_secs_f64();
+}
+
+/// Viridis colour map (five stops, linear between them) for t in [0, 1].
+pub fn viridis(t: f64) -> [u8; 3] {
+    const STOPS: [[f64; 3]; 5] = [[68.0, 1.0, 84.0], [59.0, 82.0, 139.0], [33.0, 145.0, 140.0], [94.0, 201.0, 98.0], [253.0, 231.0, 37.0]];
+    let t = if t.is_finite() { t.clamp(0.0, 1.0) } else { 0.0 } * 4.0;
+    let k = (t as usize).min(3);
+    let f = t - k as f64;
+    let mut c = [0u8; 3];
+    for a in 0..3 {
+        c[a] = (STOPS[k][a] + (STOPS[k + 1][a] - STOPS[k][a]) * f).round() as u8;
+    }
+    c
+}
+
+/// What one entity of a recording holds.
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct EntityContents {
+    /// Component identifiers, e.g. `Points3D:positions`.
+    pub components: BTreeSet<String>,
+    /// Logged rows (static rows included).
+    pub rows: usize,
+    pub is_static: bool,
+    /// Smallest and largest step logged.
+    pub steps: Option<(i64, i64)>,
+    /// Instances per row of the first position-like component (`Points3D:positions`,
+    /// `LineStrips3D:strips`, `Boxes3D:half_sizes`), in row order.
+    pub instances: Vec<usize>,
+    /// (step, value) of `Scalars:scalars`, in row order.
+    pub scalars: Vec<(i64, f64)>,
+}
+
+/// A decoded recording.
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct RecordingContents {
+    /// Entity path (without the leading `/`) → contents.
+    pub entities: BTreeMap<String, EntityContents>,
+    pub bytes: u64,
+}
+
+/// Decodes the recording at `path`. A file that is not a recording, that is damaged, or that
+/// was cut short (the writer never wrote its footer, e.g. a killed run) is an error naming the
+/// file; whatever could be decoded before the damage is not returned.
+pub fn read_recording(path: &Path) -> Result<RecordingContents, RecordingError> {
+    let name = path.display().to_string();
+    let file = std::fs::File::open(path).map_err(|e| RecordingError::Io { path: name.clone(), source: e })?;
+    let bytes = file.metadata().map(|m| m.len()).unwrap_or(0);
+    let mut it = DecoderApp::decode_eager(BufReader::new(file))
+        .map_err(|e| RecordingError::NotARecording { path: name.clone(), reason: e.to_string() })?;
+    let mut out = RecordingContents { bytes, ..Default::default() };
+    let step = rerun::TimelineName::from(STEP);
+    let mut messages = 0;
+    for msg in &mut it {
+        let msg = msg.map_err(|e| RecordingError::Damaged { path: name.clone(), reason: e.to_string() })?;
+        messages += 1;
+        let LogMsg::ArrowMsg(store, arrow) = msg else { continue };
+        if store.kind() != rerun::StoreKind::Recording {
+            continue;
+        }
+        let chunk = Chunk::from_arrow_msg(&arrow).map_err(|e| RecordingError::Damaged { path: name.clone(), reason: e.to_string() })?;
+        let entity = chunk.entity_path().to_string().trim_start_matches('/').to_string();
+        let e = out.entities.entry(entity).or_default();
+        e.rows += chunk.num_rows();
+        e.is_static |= chunk.is_static();
+        for c in chunk.components_identifiers() {
+            e.components.insert(c.to_string());
+        }
+        let steps: Vec<i64> = if chunk.is_static() { vec![] } else { chunk.iter_indices(&step).map(|(t, _)| t.as_i64()).collect() };
+        if let (Some(lo), Some(hi)) = (steps.iter().min(), steps.iter().max()) {
+            e.steps = Some(e.steps.map_or((*lo, *hi), |(a, b)| (a.min(*lo), b.max(*hi))));
+        }
+        for id in ["Points3D:positions", "LineStrips3D:strips", "Boxes3D:half_sizes"] {
+            if e.components.contains(id) {
+                e.instances.extend(chunk.iter_component_offsets(id.into()).map(|span| span.len));
+                break;
+            }
+        }
+        let values: Vec<f64> = chunk.iter_slices::<f64>("Scalars:scalars".into()).map(|s| s.first().copied().unwrap_or(f64::NAN)).collect();
+        if !values.is_empty() {
+            let at: Vec<i64> = if steps.len() == values.len() { steps } else { vec![-1; values.len()] };
+            e.scalars.extend(at.into_iter().zip(values));
+        }
+    }
+    let complete = it.rrd_manifests().map(|m| !m.is_empty()).unwrap_or(false);
+    if messages == 0 {
+        return Err(RecordingError::NotARecording { path: name, reason: "no messages (empty or cut before the first message)".into() });
+    }
+    if !complete {
+        return Err(RecordingError::Damaged {
+            path: name,
+            reason: format!(
+                "cut short: {} of {bytes} bytes decoded and no footer (the writer stopped before closing it)",
+                it.num_bytes_processed()
+            ),
+        });
+    }
+    Ok(out)
+}
