@@ -285,8 +285,11 @@ impl DemRecording {
                     let rot = nalgebra::UnitQuaternion::rotation_between(&nalgebra::Vector3::z(), &n)
                         .unwrap_or_else(|| nalgebra::UnitQuaternion::from_axis_angle(&nalgebra::Vector3::x_axis(), std::f64::consts::PI));
                     let q = rot.into_inner();
+                    // Centred on the grains' bounding box, projected onto the plane.
+                    let mid = 0.5 * (lo + hi);
+                    let on_plane = mid - n * (mid - w.position).dot(&n);
                     (
-                        w.position - n * (0.5 * thickness),
+                        on_plane - n * (0.5 * thickness),
                         nalgebra::Vector3::new(0.6 * size, 0.6 * size, 0.5 * thickness),
                         rerun::Quaternion::from_xyzw([q.i as f32, q.j as f32, q.k as f32, q.w as f32]),
                     )
