@@ -238,7 +238,7 @@ impl DemRecording {
         }
         rec.log(GRAINS, &[&points as &dyn AsComponents, &extras]).map_err(|e| err(&e))?;
         self.log_walls(sim).map_err(|e| err(&e))?;
-        if self.frames % self.options.contact_every.max(1) == 0 {
+        if self.frames.is_multiple_of(self.options.contact_every.max(1)) {
             self.log_contact_network(sim).map_err(|e| err(&e))?;
         }
         let e = &st.energy;
@@ -351,17 +351,17 @@ fn record_frame(sim: Res<DemSimulation>, clock: Res<DemClock>, mut status: ResMu
         r.last_step = Some(sim.state.step);
         let every = r.options.every.max(1);
         // Every k-th output row, and always the last one.
-        if r.rows_seen % every == 0 || status.finished {
-            if let Err(e) = r.log_frame(sim) {
-                status.error.get_or_insert(e.to_string());
-            }
+        if (r.rows_seen.is_multiple_of(every) || status.finished)
+            && let Err(e) = r.log_frame(sim)
+        {
+            status.error.get_or_insert(e.to_string());
         }
         r.rows_seen += 1;
     }
-    if status.finished {
-        if let Err(e) = r.finish() {
-            status.error.get_or_insert(e.to_string());
-        }
+    if status.finished
+        && let Err(e) = r.finish()
+    {
+        status.error.get_or_insert(e.to_string());
     }
     r.seconds += t0.elapsed().as_secs_f64();
 }

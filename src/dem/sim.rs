@@ -223,29 +223,27 @@ struct JOut {
     friction: f64,
 }
 
-/// Hands out disjoint mutable sub-slices of one slice to parallel tasks.
-///
-/// It holds a raw pointer, not a borrow: the force pass creates it from a buffer, hands out
-/// ranges in pass 1 only, and reads the buffer through ordinary references in pass 2, after
-/// every pass-1 task has joined.
-struct DisjointSlices<T> {
+/// Hands out disjoint mutable sub-slices of one slice to parallel tasks. It holds the
+/// slice's exclusive borrow for its lifetime, so nothing else can touch the slice meanwhile.
+struct DisjointSlices<'a, T> {
     ptr: *mut T,
     len: usize,
+    _borrow: std::marker::PhantomData<&'a mut [T]>,
 }
 
-// SAFETY: the wrapper only hands out ranges the caller promises are disjoint (see `range`).
-unsafe impl<T: Send> Send for DisjointSlices<T> {}
-unsafe impl<T: Send> Sync for DisjointSlices<T> {}
+// SAFETY: it is a `&mut [T]` split across threads; `range`'s contract keeps the parts disjoint.
+unsafe impl<T: Send> Send for DisjointSlices<'_, T> {}
+unsafe impl<T: Send> Sync for DisjointSlices<'_, T> {}
 
-impl<T> DisjointSlices<T> {
-    fn new(s: &mut [T]) -> Self {
-        Self { ptr: s.as_mut_ptr(), len: s.len() }
+impl<'a, T> DisjointSlices<'a, T> {
+    fn new(s: &'a mut [T]) -> Self {
+        Self { ptr: s.as_mut_ptr(), len: s.len(), _borrow: std::marker::PhantomData }
     }
 
     /// # Safety
-    /// No two live ranges may overlap, and the source slice must outlive them.
+    /// No two ranges handed out and alive at the same time may overlap.
     #[allow(clippy::mut_from_ref)]
-    unsafe fn range(&self, a: usize, b: usize) -> &mut [T] {
+    unsafe fn range(&self, a: usize, b: usize) -> &'a mut [T] {
         assert!(a <= b && b <= self.len);
         // SAFETY: in bounds by the assert; disjointness is the caller's contract.
         unsafe { std::slice::from_raw_parts_mut(self.ptr.add(a), b - a) }
@@ -770,66 +768,100 @@ impl Simulation {
         let g = st.gravity;
         let Particles { position, velocity, angular_velocity, radius, mass, inertia, material, force, torque, dissipated, motion, .. } =
             &mut st.particles;
-        let view =
-            View { x: position, v: velocity, w: angular_velocity, v_end: &ws.v_end, w_end: &ws.w_end, r: radius, m: mass, mat: material };
         let n_particles = position.len();
-        let table = &ws.table;
-        let walls = &st.walls;
-        let colliders = &ws.colliders;
+        let pool = pool_for(&ws.pool, n_particles);
+        let c = PARTICLE_CHUNK;
         let t_pairs = Instant::now();
-        let pairs = DisjointSlices::new(&mut st.pairs);
-        let j_out = DisjointSlices::new(&mut ws.j_out);
-        let wall_contacts = DisjointSlices::new(&mut st.wall_contacts);
-        let wall_out = DisjointSlices::new(&mut ws.wall_out);
-        let (pair_start, wall_start) = (&ws.pair_start, &ws.wall_start);
         // Pass 1: each grain as i, in list order (the j side of each pair is parked in j_out),
         // and its wall contacts (parked in wall_out, added in pass 2).
-        let pass_i = |c: usize, f: &mut [Vector3<f64>], t: &mut [Vector3<f64>], d: &mut [f64]| -> (ContactSums, f64) {
-            let p0 = c * PARTICLE_CHUNK;
-            let p1 = p0 + f.len();
-            let (k0, k1) = (pair_start[p0] as usize, pair_start[p1] as usize);
-            let (w0, w1) = (wall_start[p0] as usize, wall_start[p1] as usize);
-            // SAFETY: particle chunks are disjoint, so are their pair and wall-contact ranges.
-            let (cs, outs, wcs, wouts) =
-                unsafe { (pairs.range(k0, k1), j_out.range(k0, k1), wall_contacts.range(w0, w1), wall_out.range(w0, w1)) };
-            let mut local = ContactSums::default();
-            let mut k = 0;
-            for a in 0..f.len() {
-                let (mut fa, mut ta, mut da) = (g * mass[p0 + a], Vector3::zeros(), d[a]);
-                let end = pair_start[p0 + a + 1] as usize - k0;
-                while k < end {
-                    outs[k] = match eval_pair(view, table, &mut cs[k], dt) {
+        let (sums, wall_power) = {
+            let view = View {
+                x: position,
+                v: velocity,
+                w: angular_velocity,
+                v_end: &ws.v_end,
+                w_end: &ws.w_end,
+                r: radius,
+                m: mass,
+                mat: material,
+            };
+            let (table, walls, colliders) = (&ws.table, &st.walls, &ws.colliders);
+            let pairs = DisjointSlices::new(&mut st.pairs);
+            let j_out = DisjointSlices::new(&mut ws.j_out);
+            let wall_contacts = DisjointSlices::new(&mut st.wall_contacts);
+            let wall_out = DisjointSlices::new(&mut ws.wall_out);
+            let (pair_start, wall_start) = (&ws.pair_start, &ws.wall_start);
+            let pass_i = |c: usize, f: &mut [Vector3<f64>], t: &mut [Vector3<f64>], d: &mut [f64]| -> (ContactSums, f64) {
+                let p0 = c * PARTICLE_CHUNK;
+                let p1 = p0 + f.len();
+                let (k0, k1) = (pair_start[p0] as usize, pair_start[p1] as usize);
+                let (w0, w1) = (wall_start[p0] as usize, wall_start[p1] as usize);
+                // SAFETY: each task gets one particle chunk, chunks are disjoint, and the pairs
+                // and wall contacts are sorted by their first grain, so the ranges are too.
+                let (cs, outs, wcs, wouts) =
+                    unsafe { (pairs.range(k0, k1), j_out.range(k0, k1), wall_contacts.range(w0, w1), wall_out.range(w0, w1)) };
+                let mut local = ContactSums::default();
+                let mut k = 0;
+                for a in 0..f.len() {
+                    let (mut fa, mut ta, mut da) = (g * mass[p0 + a], Vector3::zeros(), d[a]);
+                    let end = pair_start[p0 + a + 1] as usize - k0;
+                    while k < end {
+                        outs[k] = match eval_pair(view, table, &mut cs[k], dt) {
+                            Some((o, s)) => {
+                                fa += o.force_i;
+                                ta += o.torque_i;
+                                da += 0.5 * o.friction;
+                                local.add(&s);
+                                JOut { force: -o.force_i, torque: o.torque_j, friction: 0.5 * o.friction }
+                            }
+                            None => JOut::default(),
+                        };
+                        k += 1;
+                    }
+                    f[a] = fa;
+                    t[a] = ta;
+                    d[a] = da;
+                }
+                let mut wall_power = 0.0;
+                for (c, out) in wcs.iter_mut().zip(wouts.iter_mut()) {
+                    *out = match eval_wall(view, table, colliders, walls, c, dt) {
                         Some((o, s)) => {
-                            fa += o.force_i;
-                            ta += o.torque_i;
-                            da += 0.5 * o.friction;
+                            wall_power += o.force.dot(&walls[c.wall as usize].velocity);
                             local.add(&s);
-                            JOut { force: -o.force_i, torque: o.torque_j, friction: 0.5 * o.friction }
+                            o
                         }
                         None => JOut::default(),
                     };
-                    k += 1;
                 }
-                f[a] = fa;
-                t[a] = ta;
-                d[a] = da;
-            }
+                (local, wall_power)
+            };
+            let partial: Vec<(ContactSums, f64)> = match pool {
+                None => force
+                    .chunks_mut(c)
+                    .zip(torque.chunks_mut(c))
+                    .zip(dissipated.chunks_mut(c))
+                    .enumerate()
+                    .map(|(k, ((f, t), d))| pass_i(k, f, t, d))
+                    .collect(),
+                Some(pool) => pool.install(|| {
+                    (force.par_chunks_mut(c), torque.par_chunks_mut(c), dissipated.par_chunks_mut(c))
+                        .into_par_iter()
+                        .enumerate()
+                        .map(|(k, (f, t, d))| pass_i(k, f, t, d))
+                        .collect()
+                }),
+            };
+            let mut sums = ContactSums::default();
             let mut wall_power = 0.0;
-            for (c, out) in wcs.iter_mut().zip(wouts.iter_mut()) {
-                *out = match eval_wall(view, table, colliders, walls, c, dt) {
-                    Some((o, s)) => {
-                        wall_power += o.force.dot(&walls[c.wall as usize].velocity);
-                        local.add(&s);
-                        o
-                    }
-                    None => JOut::default(),
-                };
+            for (s, wp) in &partial {
+                sums.add(s);
+                wall_power += wp;
             }
-            (local, wall_power)
+            (sums, wall_power)
         };
-        let (j_start, j_pairs, j_out, wall_out) = (&ws.j_start, &ws.j_pairs, &ws.j_out, &ws.wall_out);
         // Pass 2: each grain as j in list order, then its walls: with pass 1, every grain sums
         // its contacts in one canonical order, whatever the thread count. Then the kick.
+        let (j_start, j_pairs, j_out, wall_start, wall_out) = (&ws.j_start, &ws.j_pairs, &ws.j_out, &ws.wall_start, &ws.wall_out);
         let half = 0.5 * dt;
         let pass_j = |c: usize,
                       f: &mut [Vector3<f64>],
@@ -873,61 +905,34 @@ impl Simulation {
             }
             [ke, drive, grav]
         };
-        let c = PARTICLE_CHUNK;
-        let mut sums = ContactSums::default();
-        let mut wall_power = 0.0;
+        let partial: Vec<[f64; 3]> = match pool {
+            None => force
+                .chunks_mut(c)
+                .zip(torque.chunks_mut(c))
+                .zip(dissipated.chunks_mut(c))
+                .zip(velocity.chunks_mut(c))
+                .zip(angular_velocity.chunks_mut(c))
+                .enumerate()
+                .map(|(k, ((((f, t), d), v), w))| pass_j(k, f, t, d, v, w))
+                .collect(),
+            Some(pool) => pool.install(|| {
+                (
+                    force.par_chunks_mut(c),
+                    torque.par_chunks_mut(c),
+                    dissipated.par_chunks_mut(c),
+                    velocity.par_chunks_mut(c),
+                    angular_velocity.par_chunks_mut(c),
+                )
+                    .into_par_iter()
+                    .enumerate()
+                    .map(|(k, (f, t, d, v, w))| pass_j(k, f, t, d, v, w))
+                    .collect()
+            }),
+        };
         let mut totals = [0.0; 3];
-        let add = |totals: &mut [f64; 3], x: &[f64; 3]| {
+        for x in &partial {
             for q in 0..3 {
                 totals[q] += x[q];
-            }
-        };
-        match pool_for(&ws.pool, n_particles) {
-            None => {
-                for (k, ((f, t), d)) in force.chunks_mut(c).zip(torque.chunks_mut(c)).zip(dissipated.chunks_mut(c)).enumerate() {
-                    let (s, wp) = pass_i(k, f, t, d);
-                    sums.add(&s);
-                    wall_power += wp;
-                }
-                for (k, ((((f, t), d), v), w)) in force
-                    .chunks_mut(c)
-                    .zip(torque.chunks_mut(c))
-                    .zip(dissipated.chunks_mut(c))
-                    .zip(velocity.chunks_mut(c))
-                    .zip(angular_velocity.chunks_mut(c))
-                    .enumerate()
-                {
-                    add(&mut totals, &pass_j(k, f, t, d, v, w));
-                }
-            }
-            Some(pool) => {
-                let partial: Vec<(ContactSums, f64)> = pool.install(|| {
-                    (force.par_chunks_mut(c), torque.par_chunks_mut(c), dissipated.par_chunks_mut(c))
-                        .into_par_iter()
-                        .enumerate()
-                        .map(|(k, (f, t, d))| pass_i(k, f, t, d))
-                        .collect()
-                });
-                for (s, wp) in &partial {
-                    sums.add(s);
-                    wall_power += wp;
-                }
-                pool.install(|| {
-                    let partial: Vec<[f64; 3]> = (
-                        force.par_chunks_mut(c),
-                        torque.par_chunks_mut(c),
-                        dissipated.par_chunks_mut(c),
-                        velocity.par_chunks_mut(c),
-                        angular_velocity.par_chunks_mut(c),
-                    )
-                        .into_par_iter()
-                        .enumerate()
-                        .map(|(k, (f, t, d, v, w))| pass_j(k, f, t, d, v, w))
-                        .collect();
-                    for x in &partial {
-                        add(&mut totals, x);
-                    }
-                });
             }
         }
         // Reactions on the walls, in list order.

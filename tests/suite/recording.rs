@@ -85,7 +85,7 @@ fn decimation_bounds_the_recording() {
     let rows = csv_column(&out, "kinetic_energy").len();
     assert_eq!(a.entities[recording::GRAINS].instances.len(), rows);
     // Every 10th row, plus the last.
-    assert_eq!(b.entities[recording::GRAINS].instances.len(), rows.div_ceil(10) + usize::from((rows - 1) % 10 != 0));
+    assert_eq!(b.entities[recording::GRAINS].instances.len(), rows.div_ceil(10) + usize::from(!(rows - 1).is_multiple_of(10)));
     assert!(b.bytes < a.bytes, "decimated {} B, full {} B", b.bytes, a.bytes);
 }
 
