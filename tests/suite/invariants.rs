@@ -129,3 +129,31 @@ fn parallel_force_pass_matches_serial_bit_for_bit() {
     assert!(a.contact_count().0 > 1000, "too few contacts to test: {:?}", a.contact_count());
     assert!(bits(&a) == bits(&b), "one and two threads differ");
 }
+
+#[test]
+fn a_saved_state_resumes_bit_for_bit() {
+    // The state is the whole story: serialise it mid-run (JSON, exact float round trip),
+    // rebuild a simulation from it, and the continuation matches the uninterrupted run bit
+    // for bit, although the resumed run rebuilds its neighbour lists at a different step.
+    let mut initial = shearlab::bench::bench_state(1200, 5);
+    for i in 0..initial.particles.len() {
+        let rng = &mut initial.rng;
+        initial.particles.velocity[i] = Vector3::new(rng.range(-1.0, 1.0), rng.range(-1.0, 1.0), rng.range(-1.0, 1.0));
+    }
+    let mut straight = Simulation::new(initial.clone(), 1).unwrap();
+    straight.run_steps(600).unwrap();
+    let mut first = Simulation::new(initial, 1).unwrap();
+    first.run_steps(250).unwrap();
+    let saved = serde_json::to_string(&first.state).unwrap();
+    let mut resumed = Simulation::new(serde_json::from_str(&saved).unwrap(), 1).unwrap();
+    resumed.run_steps(350).unwrap();
+    assert!(straight.stats().rebuilds >= 2, "no rebuild in the uninterrupted run");
+    // The candidate lists (pairs within the skin that do not touch) depend on when the lists
+    // were rebuilt; everything physical must not.
+    let physics = |s: &SimState| {
+        let touching: Vec<_> = s.pairs.iter().filter(|c| c.state.touching).collect();
+        let walls: Vec<_> = s.wall_contacts.iter().filter(|c| c.state.touching).collect();
+        serde_json::to_string(&(&s.particles, &s.walls, touching, walls, &s.energy, s.step, s.time, &s.rng)).unwrap()
+    };
+    assert!(physics(&resumed.state) == physics(&straight.state), "the resumed run differs from the uninterrupted one");
+}

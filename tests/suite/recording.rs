@@ -29,7 +29,7 @@ fn record(scene: &str, tag: &str, every: u64) -> (PathBuf, PathBuf, shearlab::ou
 }
 
 /// Column `name` of `timeseries.csv` as (step, value).
-fn csv_column(out: &PathBuf, name: &str) -> Vec<(i64, f64)> {
+fn csv_column(out: &std::path::Path, name: &str) -> Vec<(i64, f64)> {
     let text = std::fs::read_to_string(out.join("timeseries.csv")).unwrap();
     let mut lines = text.lines();
     let header: Vec<&str> = lines.next().unwrap().split(',').collect();
