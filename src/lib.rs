@@ -1,6 +1,7 @@
 //! shearlab: a laboratory for shear banding in granular matter.
 //!
 //! - [`dem`]: the discrete-element core (no Bevy, egui or rerun).
+//! - [`homogenisation`]: particle-centred REVs and their stress averages (first part).
 //! - [`scene`]: scene files (RON, `version: 1`) and their conversion into a simulation.
 //! - [`output`]: run outputs (summary, time series, traces, contact curves), written atomically.
 //! - [`runner`]: the headless Bevy app that steps the core as ECS systems.
@@ -11,6 +12,7 @@
 pub mod bench;
 pub mod chart;
 pub mod dem;
+pub mod homogenisation;
 pub mod output;
 #[cfg(feature = "recording")]
 pub mod recording;

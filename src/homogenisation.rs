@@ -1,0 +1,317 @@
+//! Particle-centred REVs and their stress averages (HOMOGENISATION.md §1–§3, thesis
+//! section 3.4 and table 3.3): the first, unbonded (micropolar) part.
+//!
+//! Implemented so far: REV construction (members within d_R/2 of the centre grain, centroid,
+//! convex-hull volume with degenerate hulls reported, boundary grains from the contact
+//! network), the particle external loads f_ex (3.61) and m̄_ex (3.62), the Cauchy stress
+//! ⟨T⟩, the couple stress ⟨M̄⟩ and the Love–Weber stress. Index order: `T[(k, l)]` is the
+//! (k, l) entry of the dyad f ⊗ x, i.e. row = force component, column = position component.
+//! Sign: forces act on the grain; tension is positive. Still to come (issue #4): boundary
+//! weights A_P and partial volumes, the deformation averages, the bonded (micromorphic)
+//! quantities, the work split and the norms.
+
+use nalgebra::{Matrix3, Vector3};
+use rapier3d_f64::math::Vector;
+use rapier3d_f64::parry::transformation::try_convex_hull;
+use thiserror::Error;
+
+use crate::dem::SimState;
+
+/// Why an REV has no well-defined averages.
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum RevError {
+    #[error("REV of grain {centre}: {count} grains within d_R/2 = {radius:e} m; a volume needs at least 4")]
+    TooFew { centre: usize, count: usize, radius: f64 },
+    #[error("REV of grain {centre}: the {count} centres are coplanar or collinear (hull volume {volume:e} m³)")]
+    Degenerate { centre: usize, count: usize, volume: f64 },
+}
+
+/// A representative volume around one centre grain.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Rev {
+    /// The centre grain.
+    pub centre: usize,
+    /// Grains whose centres lie within d_R/2 of the centre grain, ascending.
+    pub members: Vec<usize>,
+    /// Centroid x_R of the members' centres, m.
+    pub centroid: Vector3<f64>,
+    /// Volume V_R of the convex hull of the members' centres, m³.
+    pub volume: f64,
+    /// Boundary grains ∂R: members with at least one contact with a grain outside the REV
+    /// or with a wall, ascending.
+    pub boundary: Vec<usize>,
+}
+
+/// Builds the REV of diameter `d_r` (m) around grain `centre`.
+///
+/// PERF: members are found by a linear scan (O(N) per REV); the all-grain overlay of issue
+/// #4 needs the cell grid.
+pub fn build_rev(state: &SimState, centre: usize, d_r: f64) -> Result<Rev, RevError> {
+    let p = &state.particles;
+    let xc = p.position[centre];
+    let radius = 0.5 * d_r;
+    let members: Vec<usize> = (0..p.len()).filter(|&i| (p.position[i] - xc).norm_squared() <= radius * radius).collect();
+    if members.len() < 4 {
+        return Err(RevError::TooFew { centre, count: members.len(), radius });
+    }
+    let centroid = members.iter().map(|&i| p.position[i]).sum::<Vector3<f64>>() / members.len() as f64;
+    let points: Vec<Vector> = members.iter().map(|&i| p.position[i] - centroid).map(|v| Vector::new(v.x, v.y, v.z)).collect();
+    // A hull below 1e-9 of d_R³ is a plane or a line, not a volume (NaN counts as degenerate).
+    let degenerate = |volume: f64| RevError::Degenerate { centre, count: members.len(), volume };
+    let volume = match try_convex_hull(&points) {
+        Ok((v, tris)) => {
+            let six_v: f64 = tris
+                .iter()
+                .map(|t| {
+                    let (a, b, c) = (v[t[0] as usize], v[t[1] as usize], v[t[2] as usize]);
+                    a.dot(b.cross(c))
+                })
+                .sum();
+            (six_v / 6.0).abs()
+        }
+        Err(_) => return Err(degenerate(0.0)),
+    };
+    if volume.is_nan() || volume <= 1e-9 * d_r.powi(3) {
+        return Err(degenerate(volume));
+    }
+    let inside = |i: usize| members.binary_search(&i).is_ok();
+    let mut boundary: Vec<usize> = vec![];
+    for c in state.pairs.iter().filter(|c| c.state.touching) {
+        let (i, j) = (c.i as usize, c.j as usize);
+        match (inside(i), inside(j)) {
+            (true, false) => boundary.push(i),
+            (false, true) => boundary.push(j),
+            _ => {}
+        }
+    }
+    boundary.extend(state.wall_contacts.iter().filter(|c| c.state.touching).map(|c| c.grain as usize).filter(|&g| inside(g)));
+    boundary.sort_unstable();
+    boundary.dedup();
+    Ok(Rev { centre, members, centroid, volume, boundary })
+}
+
+/// External loads of one boundary grain (3.61), (3.62).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ExternalLoad {
+    /// f_ex: the sum of the forces from partners outside the REV (grains and walls), N.
+    pub force: Vector3<f64>,
+    /// m̄_ex: the sum of l_c × f_c plus the rolling moments from outside partners, N·m.
+    pub couple: Vector3<f64>,
+}
+
+/// Force and couple on grain `a` from one touching contact, seen from `a`: (f_c, l_c × f_c + m).
+/// The branch l_c runs from a's centre to the contact point, the middle of the overlap
+/// (the contact point the core uses, MODEL.md §2 with branch length r − δ/2).
+fn contact_on(state: &SimState, c: &crate::dem::contact::PairContact, a: usize) -> (Vector3<f64>, Vector3<f64>) {
+    let p = &state.particles;
+    let (i, j) = (c.i as usize, c.j as usize);
+    let d = p.position[j] - p.position[i];
+    let dist = d.norm();
+    let n = d / dist;
+    let delta = p.radius[i] + p.radius[j] - dist;
+    let s = &c.state;
+    // On i: −f_n n + f_t, moment m; on j: the opposite.
+    let (f, m, branch) = if a == i {
+        (s.tangential_force - n * s.normal_force, s.rolling_moment, n * (p.radius[i] - 0.5 * delta))
+    } else {
+        (n * s.normal_force - s.tangential_force, -s.rolling_moment, -n * (p.radius[j] - 0.5 * delta))
+    };
+    (f, branch.cross(&f) + m)
+}
+
+/// f_ex and m̄_ex of every boundary grain of `rev`, in the order of `rev.boundary`.
+pub fn external_loads(state: &SimState, rev: &Rev) -> Vec<ExternalLoad> {
+    let inside = |i: usize| rev.members.binary_search(&i).is_ok();
+    let mut loads = vec![ExternalLoad { force: Vector3::zeros(), couple: Vector3::zeros() }; rev.boundary.len()];
+    let slot = |g: usize| rev.boundary.binary_search(&g).ok();
+    for c in state.pairs.iter().filter(|c| c.state.touching) {
+        let (i, j) = (c.i as usize, c.j as usize);
+        for (a, other) in [(i, j), (j, i)] {
+            if inside(a) && !inside(other) {
+                let k = slot(a).expect("a grain with an outside contact is a boundary grain");
+                let (f, m) = contact_on(state, c, a);
+                loads[k].force += f;
+                loads[k].couple += m;
+            }
+        }
+    }
+    let p = &state.particles;
+    for c in state.wall_contacts.iter().filter(|c| c.state.touching) {
+        let g = c.grain as usize;
+        let Some(k) = slot(g) else { continue };
+        // The wall contact's normal is not stored: for a half-space it is the wall's own
+        // (n from the grain to the wall is minus the normal). Walls are always outside the REV.
+        let s = &c.state;
+        let w = &state.walls[c.wall as usize];
+        let n = match w.shape {
+            crate::dem::WallShape::HalfSpace { normal } => -normal.normalize(),
+            // PERF: a cuboid's normal needs the geometric query; not needed by any scene yet.
+            crate::dem::WallShape::Cuboid { .. } => continue,
+        };
+        let overlap = p.radius[g] - (w.position - p.position[g]).dot(&n);
+        let branch = n * (p.radius[g] - overlap.max(0.0) * 0.5);
+        let f = s.tangential_force - n * s.normal_force;
+        loads[k].force += f;
+        loads[k].couple += branch.cross(&f) + s.rolling_moment;
+    }
+    loads
+}
+
+/// The REV's stress averages (table 3.3).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RevStress {
+    /// Cauchy stress ⟨T⟩ = (1/V_R) Σ_{∂R} f_ex ⊗ x_M, Pa.
+    pub cauchy: Matrix3<f64>,
+    /// Couple stress ⟨M̄⟩ = (1/V_R) Σ_{∂R} m̄_ex ⊗ x_M, N/m.
+    pub couple: Matrix3<f64>,
+    /// Love–Weber stress (1/V_R) Σ_{contacts inside R} f_ij ⊗ (x_j − x_i), Pa: equals ⟨T⟩
+    /// when every member is in force equilibrium.
+    pub love_weber: Matrix3<f64>,
+    /// Σ_{∂R} f_ex, N: zero for an REV in static equilibrium.
+    pub resultant: Vector3<f64>,
+}
+
+/// ⟨T⟩, ⟨M̄⟩, the Love–Weber stress and the resultant of `rev` in `state`.
+pub fn rev_stress(state: &SimState, rev: &Rev) -> RevStress {
+    let p = &state.particles;
+    let loads = external_loads(state, rev);
+    let mut cauchy = Matrix3::zeros();
+    let mut couple = Matrix3::zeros();
+    let mut resultant = Vector3::zeros();
+    for (&g, l) in rev.boundary.iter().zip(&loads) {
+        let x_m = p.position[g] - rev.centroid;
+        cauchy += l.force * x_m.transpose();
+        couple += l.couple * x_m.transpose();
+        resultant += l.force;
+    }
+    let inside = |i: usize| rev.members.binary_search(&i).is_ok();
+    let mut love_weber = Matrix3::zeros();
+    for c in state.pairs.iter().filter(|c| c.state.touching && inside(c.i as usize) && inside(c.j as usize)) {
+        let (i, j) = (c.i as usize, c.j as usize);
+        let (f_on_i, _) = contact_on(state, c, i);
+        love_weber += f_on_i * (p.position[j] - p.position[i]).transpose();
+    }
+    let v = rev.volume;
+    RevStress { cauchy: cauchy / v, couple: couple / v, love_weber: love_weber / v, resultant }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::dem::contact::{ContactState, PairContact};
+    use crate::dem::material::{HertzModulus, Material, NormalDamping, NormalLawKind, TangentialStiffness};
+
+    fn material() -> Material {
+        Material {
+            name: "m".into(),
+            density: 2500.0,
+            youngs_modulus: 1e8,
+            poisson_ratio: 0.3,
+            rigid: false,
+            normal_law: NormalLawKind::Hertz,
+            modulus: HertzModulus::Textbook,
+            linear_stiffness: None,
+            normal_damping: NormalDamping::None,
+            tangential_stiffness: TangentialStiffness::Mindlin,
+            tangential_damping: 0.0,
+            static_friction: 0.5,
+            dynamic_friction: 0.5,
+            rolling_shape: 0.0,
+            rolling_limit: 2.1,
+            rolling_damping: false,
+        }
+    }
+
+    /// A 5×5×5 simple-cubic lattice (spacing a, radius slightly above a/2) in which every
+    /// nearest-neighbour contact carries normal force `f` and a tangential force `ft(x)`
+    /// (x = lattice index of grain i) along a fixed direction per axis. With a constant `ft`
+    /// every interior grain is in force equilibrium.
+    fn loaded_lattice(f: f64, ft: impl Fn(usize) -> f64) -> SimState {
+        let a = 1e-3;
+        let mut st = SimState::new(vec![material()], 1e-8, 1e-5, 1);
+        let n = 5;
+        let idx = |x: usize, y: usize, z: usize| (z * n + y) * n + x;
+        for z in 0..n {
+            for y in 0..n {
+                for x in 0..n {
+                    st.particles.push(Vector3::new(x as f64, y as f64, z as f64) * a, 0.5005 * a, 2500.0, 0);
+                }
+            }
+        }
+        let mut pairs = vec![];
+        for z in 0..n {
+            for y in 0..n {
+                for x in 0..n {
+                    for (axis, (dx, dy, dz)) in [(0, (1, 0, 0)), (1, (0, 1, 0)), (2, (0, 0, 1))] {
+                        let (x2, y2, z2) = (x + dx, y + dy, z + dz);
+                        if x2 >= n || y2 >= n || z2 >= n {
+                            continue;
+                        }
+                        // A tangential force on i along the next axis; the same on every
+                        // contact of this orientation, so it cancels on interior grains.
+                        let mut t = Vector3::zeros();
+                        t[(axis + 1) % 3] = ft(x);
+                        let state = ContactState { touching: true, normal_force: f, tangential_force: t, ..Default::default() };
+                        pairs.push(PairContact { i: idx(x, y, z) as u32, j: idx(x2, y2, z2) as u32, state });
+                    }
+                }
+            }
+        }
+        pairs.sort_by_key(|c| (c.i, c.j));
+        st.pairs = pairs;
+        st
+    }
+
+    #[test]
+    fn equilibrium_rev_matches_love_weber() {
+        // Interior REV (3×3×3 block around the middle grain): every member has all six
+        // contacts and is in equilibrium, so Σ f_ex = 0 and ⟨T⟩ equals the Love–Weber stress
+        // to round-off (1e-12 relative: a few dozen additions of forces of one magnitude).
+        let st = loaded_lattice(2.0, |_| 0.3);
+        let centre = (2 * 5 + 2) * 5 + 2;
+        let rev = build_rev(&st, centre, 2.0 * 1.01 * 3f64.sqrt() * 1e-3).unwrap();
+        assert_eq!(rev.members.len(), 27);
+        assert_eq!(rev.boundary.len(), 26, "all but the centre grain touch the outside");
+        assert!((rev.volume - 8e-9).abs() < 1e-20, "hull of the 3×3×3 centres is (2a)³: {}", rev.volume);
+        let s = rev_stress(&st, &rev);
+        let scale = 2.0 * 1e-3 / rev.volume;
+        assert!(s.resultant.norm() < 1e-12 * 2.0, "resultant {:?}", s.resultant);
+        assert!((s.cauchy - s.love_weber).norm() < 1e-12 * scale, "⟨T⟩ {} vs Love–Weber {}", s.cauchy, s.love_weber);
+        // Compression is negative: the diagonal is −(contacts across the block) f a / V.
+        // Each axis has 9 lines of 2 internal contacts: −18 · 2 N · 1e-3 m / 8e-9 m³.
+        for k in 0..3 {
+            assert!((s.cauchy[(k, k)] + 18.0 * 2.0 * 1e-3 / 8e-9).abs() < 1e-6 * scale, "T_{k}{k} = {}", s.cauchy[(k, k)]);
+        }
+    }
+
+    #[test]
+    fn frictionless_packing_has_no_couple_stress() {
+        let st = loaded_lattice(2.0, |_| 0.0);
+        let rev = build_rev(&st, (2 * 5 + 2) * 5 + 2, 2.0 * 1.01 * 3f64.sqrt() * 1e-3).unwrap();
+        let s = rev_stress(&st, &rev);
+        // Central forces: every l_c × f_c vanishes (l_c ∥ f_c); only round-off remains.
+        let scale = 2.0 * 1e-3 * 1e-3 / rev.volume;
+        assert!(s.couple.norm() < 1e-15 * scale, "⟨M̄⟩ = {}", s.couple);
+        // Control: tangential forces on one side only give a couple stress of order
+        // f_t r a / V; a uniform pattern would cancel between opposite faces.
+        let st = loaded_lattice(2.0, |x| if x >= 2 { 0.3 } else { 0.0 });
+        assert!(rev_stress(&st, &rev).couple.norm() > 0.1 * 0.3 * 0.5e-3 * 1e-3 / rev.volume);
+    }
+
+    #[test]
+    fn degenerate_revs_are_reported() {
+        let st = loaded_lattice(2.0, |_| 0.0);
+        // A diameter that catches the centre and its 6 neighbours only (an octahedron:
+        // fine), then one that catches just the centre.
+        assert!(build_rev(&st, 62, 2.1e-3).is_ok());
+        assert!(matches!(build_rev(&st, 62, 0.5e-3), Err(RevError::TooFew { count: 1, .. })));
+        // A one-layer slab: coplanar centres.
+        let mut slab = SimState::new(vec![material()], 1e-8, 1e-5, 1);
+        for k in 0..9 {
+            slab.particles.push(Vector3::new((k % 3) as f64, (k / 3) as f64, 0.0) * 1e-3, 0.5e-3, 2500.0, 0);
+        }
+        let e = build_rev(&slab, 4, 3e-3).unwrap_err();
+        assert!(matches!(e, RevError::Degenerate { .. }), "{e}");
+        assert!(e.to_string().contains("coplanar"));
+    }
+}
