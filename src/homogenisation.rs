@@ -4,13 +4,16 @@
 //! Implemented so far: REV construction (members within d_R/2 of the centre grain, centroid,
 //! convex-hull volume with degenerate hulls reported, boundary grains from the contact
 //! network), the particle external loads f_ex (3.61) and m̄_ex (3.62), the Cauchy stress
-//! ⟨T⟩, the couple stress ⟨M̄⟩ and the Love–Weber stress. Index order: `T[(k, l)]` is the
+//! ⟨T⟩, the couple stress ⟨M̄⟩, the Love–Weber stress, the boundary weights A_P and the
+//! kinematic averages ⟨Grad u⟩, ⟨ε⟩, the continuum rotation ϕ, ⟨κ̄⟩ and ⟨(ϕ_m)_B⟩. Index order: `T[(k, l)]` is the
 //! (k, l) entry of the dyad f ⊗ x, i.e. row = force component, column = position component.
 //! Sign: forces act on the grain; tension is positive. Still to come (issue #4): boundary
 //! weights A_P and partial volumes, the deformation averages, the bonded (micromorphic)
 //! quantities, the work split and the norms.
+//!
+//! Vectors and tensors: `Vector3` / `Matrix3` (row, column); axl(A)_i = −½ ε_ijk A_jk.
 
-use nalgebra::{Matrix3, Vector3};
+use nalgebra::{DMatrix, DVector, Matrix3, Vector3};
 use rapier3d_f64::math::Vector;
 use rapier3d_f64::parry::transformation::try_convex_hull;
 use thiserror::Error;
@@ -195,6 +198,123 @@ pub fn rev_stress(state: &SimState, rev: &Rev) -> RevStress {
     RevStress { cauchy: cauchy / v, couple: couple / v, love_weber: love_weber / v, resultant }
 }
 
+/// Boundary weights A_P(i) (m²) of the boundary grains, in the order of `rev.boundary`.
+///
+/// Rule (documented here as HOMOGENISATION.md §1 asks): start from an equal share of the
+/// hull's surface area for every boundary grain, then add the smallest correction (least
+/// squares in the weights) that makes the discrete divergence theorem exact for the
+/// boundary normals n = x_M/|x_M|:  Σ A_P x_M ⊗ n = V_R I  and  Σ A_P n = 0.
+/// These are the conditions under which an affine field u = H x + c gives ⟨Grad u⟩ = H and a
+/// uniform rotation gradient ϕ̄ = K x gives ⟨κ̄⟩ = K exactly (the patch tests), whatever the
+/// shape of the REV. Only the symmetric part of the first condition is independent (x_M ⊗ n
+/// is symmetric), so 9 conditions constrain the weights; the correction uses the SVD
+/// pseudo-inverse. Weights may come out negative for very few or badly placed boundary grains.
+///
+/// `positions` are the grain centres the REV was built from (the reference state).
+pub fn boundary_weights(positions: &[Vector3<f64>], rev: &Rev) -> Vec<f64> {
+    let m = rev.boundary.len();
+    if m == 0 {
+        return vec![];
+    }
+    let area = hull_area(positions, rev);
+    let w0 = DVector::from_element(m, area / m as f64);
+    // Rows: the 6 independent entries of Σ A x ⊗ n, then the 3 of Σ A n.
+    let mut c = DMatrix::zeros(9, m);
+    for (col, &g) in rev.boundary.iter().enumerate() {
+        let x = positions[g] - rev.centroid;
+        let n = x / x.norm().max(f64::MIN_POSITIVE);
+        let d = x * n.transpose();
+        for (row, (a, b)) in [(0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2)].iter().enumerate() {
+            c[(row, col)] = d[(*a, *b)];
+        }
+        for k in 0..3 {
+            c[(6 + k, col)] = n[k];
+        }
+    }
+    let mut b = DVector::zeros(9);
+    for k in 0..3 {
+        b[k] = rev.volume;
+    }
+    let residual = &b - &c * &w0;
+    let cct = &c * c.transpose();
+    let scale = cct.norm().max(f64::MIN_POSITIVE);
+    let pinv = cct.svd(true, true).pseudo_inverse(1e-12 * scale).expect("the SVD was computed with both factors");
+    let w = w0 + c.transpose() * (pinv * residual);
+    w.iter().copied().collect()
+}
+
+/// Surface area of the REV's hull, m².
+fn hull_area(positions: &[Vector3<f64>], rev: &Rev) -> f64 {
+    let points: Vec<Vector> = rev.members.iter().map(|&i| positions[i] - rev.centroid).map(|v| Vector::new(v.x, v.y, v.z)).collect();
+    match try_convex_hull(&points) {
+        Ok((v, tris)) => {
+            tris.iter().map(|t| 0.5 * (v[t[1] as usize] - v[t[0] as usize]).cross(v[t[2] as usize] - v[t[0] as usize]).length()).sum()
+        }
+        Err(_) => 0.0,
+    }
+}
+
+/// axl(A)_i = −½ ε_ijk A_jk: the axial vector of the skew part.
+pub fn axial(a: &Matrix3<f64>) -> Vector3<f64> {
+    Vector3::new(a[(2, 1)] - a[(1, 2)], a[(0, 2)] - a[(2, 0)], a[(1, 0)] - a[(0, 1)]) * 0.5
+}
+
+/// The REV's deformation averages (section 3.4.2), geometrically linear, measured from a
+/// reference state.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RevKinematics {
+    /// ⟨Grad u⟩ = (1/V_R) Σ_{∂R} A_P u ⊗ n (3.69).
+    pub grad_u: Matrix3<f64>,
+    /// ⟨ε⟩ = sym⟨Grad u⟩.
+    pub strain: Matrix3<f64>,
+    /// Continuum rotation ϕ = axl(skw⟨Grad u⟩), rad.
+    pub rotation: Vector3<f64>,
+    /// ⟨κ̄⟩ = ⟨Grad ϕ̄⟩ = (1/V_R) Σ_{∂R} A_P ϕ̄ ⊗ n (3.71), rad/m.
+    pub curvature: Matrix3<f64>,
+    /// ⟨(ϕ_m)_B⟩ = (1/V_R) Σ_R V_P (ϕ̄ − ϕ) (3.70), rad, with V_P the grain volume scaled so
+    /// the members fill V_R (Σ V_P = V_R).
+    pub microrotation: Vector3<f64>,
+}
+
+/// Deformation averages of `rev` between `reference` positions and accumulated rotations
+/// (m, rad; indexed like the particles) and the current state. The REV must have been built
+/// in the reference state: geometry (normals, weights, V_R) is that of the reference
+/// configuration, as the linear theory requires.
+pub fn rev_kinematics(
+    state: &SimState,
+    rev: &Rev,
+    reference_position: &[Vector3<f64>],
+    reference_rotation: &[Vector3<f64>],
+) -> RevKinematics {
+    let p = &state.particles;
+    let weights = boundary_weights(reference_position, rev);
+    let mut grad_u = Matrix3::zeros();
+    let mut curvature = Matrix3::zeros();
+    for (&g, &a) in rev.boundary.iter().zip(&weights) {
+        let x = reference_position[g] - rev.centroid;
+        let n = x / x.norm().max(f64::MIN_POSITIVE);
+        let u = p.position[g] - reference_position[g];
+        let phi = p.rotation[g] - reference_rotation[g];
+        grad_u += u * n.transpose() * a;
+        curvature += phi * n.transpose() * a;
+    }
+    let v = rev.volume;
+    grad_u /= v;
+    curvature /= v;
+    let strain = (grad_u + grad_u.transpose()) * 0.5;
+    let rotation = axial(&grad_u);
+    let grain_volume: Vec<f64> = rev.members.iter().map(|&i| 4.0 / 3.0 * std::f64::consts::PI * p.radius[i].powi(3)).collect();
+    let fill = v / grain_volume.iter().sum::<f64>();
+    let microrotation = rev
+        .members
+        .iter()
+        .zip(&grain_volume)
+        .map(|(&i, &vp)| (p.rotation[i] - reference_rotation[i] - rotation) * (vp * fill))
+        .sum::<Vector3<f64>>()
+        / v;
+    RevKinematics { grad_u, strain, rotation, curvature, microrotation }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -296,6 +416,92 @@ mod tests {
         // f_t r a / V; a uniform pattern would cancel between opposite faces.
         let st = loaded_lattice(2.0, |x| if x >= 2 { 0.3 } else { 0.0 });
         assert!(rev_stress(&st, &rev).couple.norm() > 0.1 * 0.3 * 0.5e-3 * 1e-3 / rev.volume);
+    }
+
+    /// A random dense packing of 600 grains and the REV of its most central grain at
+    /// d_R/d50 = `ratio`, with every contact of the packing (overlaps within 1 % of r) marked
+    /// touching so the boundary follows the contact network.
+    fn packed_rev(ratio: f64) -> (SimState, Rev) {
+        let mut st = SimState::new(vec![material()], 1e-8, 1e-5, 1);
+        let r0 = 1e-3;
+        let (x, r, side, _, _) = crate::dem::packing::random_dense_packing(600, r0, 0.1, 0.55, 0.01, 3000, &mut st.rng);
+        for (x, r) in x.into_iter().zip(r) {
+            st.particles.push(x, r, 2500.0, 0);
+        }
+        let p = &st.particles;
+        let mut pairs = vec![];
+        for i in 0..p.len() {
+            for j in i + 1..p.len() {
+                if (p.position[j] - p.position[i]).norm() < (p.radius[i] + p.radius[j]) * 1.01 {
+                    pairs.push(PairContact {
+                        i: i as u32,
+                        j: j as u32,
+                        state: ContactState { touching: true, normal_force: 1.0, ..Default::default() },
+                    });
+                }
+            }
+        }
+        st.pairs = pairs;
+        let mid = Vector3::repeat(0.5 * side);
+        let centre = (0..st.particles.len())
+            .min_by(|&a, &b| (st.particles.position[a] - mid).norm().total_cmp(&(st.particles.position[b] - mid).norm()))
+            .unwrap();
+        let rev = build_rev(&st, centre, ratio * 2.0 * r0).unwrap();
+        (st, rev)
+    }
+
+    #[test]
+    fn rigid_motions_give_no_strain() {
+        let (st, rev) = packed_rev(3.0);
+        let reference = st.particles.position.clone();
+        let ref_rot = st.particles.rotation.clone();
+        assert!(rev.boundary.len() >= 12, "{} boundary grains", rev.boundary.len());
+        // Translation: every strain-type average vanishes (to round-off: 1e-12).
+        let mut moved = st.clone();
+        for x in &mut moved.particles.position {
+            *x += Vector3::new(3e-4, -2e-4, 1e-4);
+        }
+        let k = rev_kinematics(&moved, &rev, &reference, &ref_rot);
+        // Round-off of Σ A_P n = 0 (the 9×9 correction) against |u|/d_R ≈ 0.1: 1e-9 of it.
+        let u_scale = 3.8e-4 / (3.0 * 2e-3);
+        assert!(k.grad_u.norm() < 1e-9 * u_scale && k.curvature.norm() == 0.0 && k.microrotation.norm() < 1e-9 * u_scale, "{k:?}");
+        // Small rigid rotation ϕ (linearised: u = ϕ × x), every grain co-rotating by ϕ:
+        // ε = 0, ϕ recovered, κ̄ = 0, ϕ_m = 0.
+        let phi = Vector3::new(2e-4, -1e-4, 3e-4);
+        let mut turned = st.clone();
+        for (x, r) in turned.particles.position.iter_mut().zip(turned.particles.rotation.iter_mut()) {
+            *x += phi.cross(x);
+            *r += phi;
+        }
+        let k = rev_kinematics(&turned, &rev, &reference, &ref_rot);
+        assert!(k.strain.norm() < 1e-9 * phi.norm(), "ε = {}", k.strain);
+        assert!((k.rotation - phi).norm() < 1e-9 * phi.norm(), "ϕ = {:?}", k.rotation);
+        assert!(k.curvature.norm() < 1e-9 * phi.norm() / 1e-3 && k.microrotation.norm() < 1e-9 * phi.norm(), "{k:?}");
+    }
+
+    #[test]
+    fn patch_tests_recover_affine_fields() {
+        // u = H x and ϕ̄ = K x (x from the packing's origin, so a translation is included):
+        // the weights make both exact, at every REV size; tolerance 1e-9 relative (round-off
+        // of the 9×9 least-squares correction).
+        let h = Matrix3::new(1e-3, 2e-4, -3e-4, -1e-4, -5e-4, 4e-4, 2e-4, 1e-4, 7e-4);
+        let kk = Matrix3::new(0.3, -0.1, 0.2, 0.05, 0.4, -0.2, 0.1, 0.0, -0.3);
+        for ratio in [2.5, 4.0, 6.0] {
+            let (st, rev) = packed_rev(ratio);
+            let reference = st.particles.position.clone();
+            let ref_rot = st.particles.rotation.clone();
+            let mut deformed = st.clone();
+            for (x, r) in deformed.particles.position.iter_mut().zip(deformed.particles.rotation.iter_mut()) {
+                let x0 = *x;
+                *x += h * x0;
+                *r += kk * x0;
+            }
+            let k = rev_kinematics(&deformed, &rev, &reference, &ref_rot);
+            assert!((k.grad_u - h).norm() < 1e-9 * h.norm(), "d_R/d50 = {ratio}: ⟨Grad u⟩ = {} vs H = {h}", k.grad_u);
+            assert!((k.curvature - kk).norm() < 1e-9 * kk.norm(), "d_R/d50 = {ratio}: ⟨κ̄⟩ = {}", k.curvature);
+            // The weights are a correction of an equal area share: they stay positive here.
+            assert!(boundary_weights(&reference, &rev).iter().all(|w| *w > 0.0));
+        }
     }
 
     #[test]
