@@ -315,6 +315,94 @@ pub fn rev_kinematics(
     RevKinematics { grad_u, strain, rotation, curvature, microrotation }
 }
 
+/// Largest singular value of a 3×3 tensor (the norm of HOMOGENISATION.md §6).
+pub fn spectral_norm(a: &Matrix3<f64>) -> f64 {
+    a.svd(false, false).singular_values.max()
+}
+
+/// One REV of a field study: its centre grain, size and norms (§6).
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct RevRow {
+    pub id: usize,
+    /// Centre grain position in the reference state, m.
+    pub position: [f64; 3],
+    pub members: usize,
+    pub boundary: usize,
+    /// m³.
+    pub volume: f64,
+    /// ||⟨T⟩||, Pa.
+    pub cauchy: f64,
+    /// |axl⟨T⟩|, Pa: the skew-symmetric stress.
+    pub cauchy_skew: f64,
+    /// ||⟨M̄⟩||, N/m.
+    pub couple: f64,
+    /// ||⟨ε⟩||.
+    pub strain: f64,
+    /// |ϕ|, rad.
+    pub rotation: f64,
+    /// ||⟨κ̄⟩||, rad/m.
+    pub curvature: f64,
+    /// |⟨(ϕ_m)_B⟩|, rad.
+    pub microrotation: f64,
+    /// Empty, or why the REV has no averages (then the numbers are NaN).
+    pub error: String,
+}
+
+/// The REV field of a run: one REV of diameter `d_r` (m) per grain, built in `reference`
+/// (geometry, displacements and rotations are measured from it), loaded with the contacts of
+/// `current`. PERF: O(N²) (see [`build_rev`]).
+pub fn rev_field(reference: &SimState, current: &SimState, d_r: f64) -> Vec<RevRow> {
+    // Reference geometry with the current contact network: the linear theory's REV.
+    let mut geometry = current.clone();
+    geometry.particles.position.clone_from(&reference.particles.position);
+    let (x0, phi0) = (&reference.particles.position, &reference.particles.rotation);
+    (0..current.particles.len())
+        .map(|id| {
+            let x = x0[id];
+            let mut row = RevRow {
+                id,
+                position: [x.x, x.y, x.z],
+                members: 0,
+                boundary: 0,
+                volume: f64::NAN,
+                cauchy: f64::NAN,
+                cauchy_skew: f64::NAN,
+                couple: f64::NAN,
+                strain: f64::NAN,
+                rotation: f64::NAN,
+                curvature: f64::NAN,
+                microrotation: f64::NAN,
+                error: String::new(),
+            };
+            match build_rev(&geometry, id, d_r) {
+                Err(e) => row.error = e.to_string(),
+                Ok(rev) => {
+                    let s = rev_stress(&geometry, &rev);
+                    let k = rev_kinematics(current, &rev, x0, phi0);
+                    row.members = rev.members.len();
+                    row.boundary = rev.boundary.len();
+                    row.volume = rev.volume;
+                    row.cauchy = spectral_norm(&s.cauchy);
+                    row.cauchy_skew = axial(&s.cauchy).norm();
+                    row.couple = spectral_norm(&s.couple);
+                    row.strain = spectral_norm(&k.strain);
+                    row.rotation = k.rotation.norm();
+                    row.curvature = spectral_norm(&k.curvature);
+                    row.microrotation = k.microrotation.norm();
+                }
+            }
+            row
+        })
+        .collect()
+}
+
+/// Median grain diameter d50 of a state, m.
+pub fn d50(state: &SimState) -> f64 {
+    let mut d: Vec<f64> = state.particles.radius.iter().map(|r| 2.0 * r).collect();
+    d.sort_by(f64::total_cmp);
+    if d.is_empty() { f64::NAN } else { d[d.len() / 2] }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

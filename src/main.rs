@@ -46,6 +46,25 @@ enum Command {
         /// Per-grain field that colours the grains in the recording.
         #[arg(long, value_enum, default_value_t = shearlab::recording::ColorBy::Speed)]
         color_by: shearlab::recording::ColorBy,
+        /// Save the whole state to DIR/states/ every K output rows (and at the end), for
+        /// `shearlab homogenise` and later resumes.
+        #[arg(long)]
+        save_states: Option<u64>,
+    },
+    /// REV field of a saved state: one REV per grain, its stress and deformation norms,
+    /// written to RUN_DIR/homogenise_step_<N>.csv.
+    Homogenise {
+        /// Output directory of a run made with --save-states.
+        run_dir: PathBuf,
+        /// Step of the saved state to analyse.
+        #[arg(long)]
+        step: u64,
+        /// Reference step (displacements and rotations are measured from it).
+        #[arg(long, default_value_t = 0)]
+        reference: u64,
+        /// REV diameter as a multiple of the median grain diameter d50.
+        #[arg(long, default_value_t = 2.5)]
+        dr: f64,
     },
     /// Decode a recording and list its entities, components, rows and step ranges.
     Inspect { recording: PathBuf },
@@ -80,7 +99,7 @@ fn main() -> ExitCode {
 
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
-        Command::Run { scene, out, threads, quiet, rrd, spawn, connect, record_every, contacts_every, color_by } => {
+        Command::Run { scene, out, threads, quiet, rrd, spawn, connect, record_every, contacts_every, color_by, save_states } => {
             use shearlab::recording::{RecordingOptions, Sink};
             let scene = shearlab::scene::Scene::load(&scene)?;
             let mut app = shearlab::runner::headless_app(&scene, &out, threads, !quiet)?;
@@ -96,11 +115,58 @@ fn run(cli: Cli) -> Result<()> {
                     RecordingOptions { sink, every: record_every, contact_every: contacts_every, color_by },
                 )?;
             }
+            if let Some(every) = save_states {
+                shearlab::runner::save_states(&mut app, &out, every);
+            }
             let summary = shearlab::runner::run_to_end(app, &out)?;
             println!("{}", serde_json::to_string_pretty(&summary)?);
             if let Some(e) = &summary.error {
                 anyhow::bail!("the run stopped at step {}: {e} (outputs so far are in {})", summary.steps, out.display());
             }
+            Ok(())
+        }
+        Command::Homogenise { run_dir, step, reference, dr } => {
+            let load = |s: u64| -> Result<shearlab::dem::SimState> {
+                let path = shearlab::runner::state_file(&run_dir, s);
+                let text = std::fs::read_to_string(&path)
+                    .with_context(|| format!("{}: no saved state (run with --save-states)", path.display()))?;
+                serde_json::from_str(&text).with_context(|| format!("{}: not a shearlab state", path.display()))
+            };
+            let (reference, current) = (load(reference)?, load(step)?);
+            let d50 = shearlab::homogenisation::d50(&reference);
+            let rows = shearlab::homogenisation::rev_field(&reference, &current, dr * d50);
+            let mut csv = String::from(
+                "id,x,y,z,members,boundary,volume,cauchy_norm,cauchy_skew,couple_norm,strain_norm,rotation,curvature_norm,microrotation,error\n",
+            );
+            for r in &rows {
+                csv.push_str(&format!(
+                    "{},{},{},{},{},{},{},{},{},{},{},{},{},{},\"{}\"\n",
+                    r.id,
+                    r.position[0],
+                    r.position[1],
+                    r.position[2],
+                    r.members,
+                    r.boundary,
+                    r.volume,
+                    r.cauchy,
+                    r.cauchy_skew,
+                    r.couple,
+                    r.strain,
+                    r.rotation,
+                    r.curvature,
+                    r.microrotation,
+                    r.error
+                ));
+            }
+            let path = run_dir.join(format!("homogenise_step_{step}.csv"));
+            shearlab::output::write_atomic(&path, csv.as_bytes())?;
+            let bad = rows.iter().filter(|r| !r.error.is_empty()).count();
+            println!(
+                "{}: {} REVs of d_R = {dr} d50 = {:e} m, {bad} without averages (see the error column)",
+                path.display(),
+                rows.len(),
+                dr * d50
+            );
             Ok(())
         }
         Command::Inspect { recording } => {

@@ -290,3 +290,46 @@ pub fn run_to_end(mut app: App, out: &Path) -> Result<RunSummary, RunError> {
         }
     }
 }
+
+/// Saved states of a run: `states/state_<step>.json` (the whole [`crate::dem::SimState`],
+/// exact floats) at every k-th output row and at the end. Later commands (`shearlab
+/// homogenise`) read them back; a resumed run could start from one.
+#[derive(Resource, Debug, Clone)]
+pub struct StateSnapshots {
+    pub dir: PathBuf,
+    pub every: u64,
+    rows: u64,
+    last_step: Option<u64>,
+}
+
+/// Saves states into `<out>/states/` every `every` output rows (see [`StateSnapshots`]).
+pub fn save_states(app: &mut App, out: &Path, every: u64) {
+    app.insert_resource(StateSnapshots { dir: out.join("states"), every: every.max(1), rows: 0, last_step: None })
+        .add_systems(FixedUpdate, write_state_snapshot.in_set(DemSystems::Output).before(write_outputs));
+}
+
+/// The file name of the state saved at `step`.
+pub fn state_file(dir: &Path, step: u64) -> PathBuf {
+    dir.join("states").join(format!("state_{step:010}.json"))
+}
+
+fn write_state_snapshot(sim: Res<DemSimulation>, clock: Res<DemClock>, mut snaps: ResMut<StateSnapshots>, mut status: ResMut<DemStatus>) {
+    let sim = &sim.0;
+    let due = clock.due(sim) || clock.at_end(sim) || status.error.is_some();
+    if !due || snaps.last_step == Some(sim.state.step) || status.finished {
+        return;
+    }
+    snaps.last_step = Some(sim.state.step);
+    let take = snaps.rows.is_multiple_of(snaps.every) || clock.at_end(sim) || status.error.is_some();
+    snaps.rows += 1;
+    if !take {
+        return;
+    }
+    let result = std::fs::create_dir_all(&snaps.dir).and_then(|_| {
+        let json = serde_json::to_vec(&sim.state).map_err(std::io::Error::other)?;
+        crate::output::write_atomic(&snaps.dir.join(format!("state_{:010}.json", sim.state.step)), &json)
+    });
+    if let Err(e) = result {
+        status.error.get_or_insert(format!("saving the state at step {}: {e}", sim.state.step));
+    }
+}

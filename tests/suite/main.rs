@@ -7,6 +7,7 @@
 mod common;
 mod contact_laws;
 mod hertz;
+mod homogenise;
 mod invariants;
 mod recording;
 mod restitution;
