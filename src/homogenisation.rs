@@ -274,6 +274,45 @@ pub struct RevKinematics {
     /// ⟨(ϕ_m)_B⟩ = (1/V_R) Σ_R V_P (ϕ̄ − ϕ) (3.70), rad, with V_P the grain volume scaled so
     /// the members fill V_R (Σ V_P = V_R).
     pub microrotation: Vector3<f64>,
+    /// Micromorphic strain ⟨ε̄⟩ = ⟨Grad u⟩ − ⟨(ε_m)_B⟩ + E⟨ϕ̄⟩_B (2.136), with ⟨(ε_m)_B⟩ = 0
+    /// without bonds: the micropolar strain. ⟨ϕ̄⟩_B = (1/V_R) Σ V_P ϕ̄.
+    pub micromorphic_strain: Matrix3<f64>,
+}
+
+/// (E a)_ij = ε_ijk a_k.
+pub fn permutation_dot(a: &Vector3<f64>) -> Matrix3<f64> {
+    Matrix3::new(0.0, a.z, -a.y, -a.z, 0.0, a.x, a.y, -a.x, 0.0)
+}
+
+/// Full contraction A · B = A_ij B_ij.
+fn contract(a: &Matrix3<f64>, b: &Matrix3<f64>) -> f64 {
+    a.component_mul(b).sum()
+}
+
+/// The internal work split (3.53)–(3.60), J/m³.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct WorkSplit {
+    /// W_sf = ½ ⟨σ⟩ · ⟨ε⟩ (3.54).
+    pub w_sf: f64,
+    /// W_mp = ½ [⟨σ⟩ · E⟨(ϕ_m)_B⟩ + ⟨μ̄⟩ · ⟨κ̄⟩] (3.57).
+    pub w_mp: f64,
+    /// W_ms (3.59): zero without bonds (no microstrain); computed with the bonded quantities.
+    pub w_ms: f64,
+}
+
+impl WorkSplit {
+    /// The parts of `stress` and `kinematics` of one REV.
+    pub fn new(stress: &RevStress, k: &RevKinematics) -> Self {
+        let w_sf = 0.5 * contract(&stress.cauchy, &k.strain);
+        let w_mp = 0.5 * (contract(&stress.cauchy, &permutation_dot(&k.microrotation)) + contract(&stress.couple, &k.curvature));
+        Self { w_sf, w_mp, w_ms: 0.0 }
+    }
+
+    /// Micropolar share |W_mp| / (|W_sf| + |W_mp| + |W_ms|) (Fig 6.5, 6.13), or NaN if no work.
+    pub fn micropolar_share(&self) -> f64 {
+        let total = self.w_sf.abs() + self.w_mp.abs() + self.w_ms.abs();
+        if total > 0.0 { self.w_mp.abs() / total } else { f64::NAN }
+    }
 }
 
 /// Deformation averages of `rev` between `reference` positions and accumulated rotations
@@ -305,14 +344,13 @@ pub fn rev_kinematics(
     let rotation = axial(&grad_u);
     let grain_volume: Vec<f64> = rev.members.iter().map(|&i| 4.0 / 3.0 * std::f64::consts::PI * p.radius[i].powi(3)).collect();
     let fill = v / grain_volume.iter().sum::<f64>();
-    let microrotation = rev
-        .members
-        .iter()
-        .zip(&grain_volume)
-        .map(|(&i, &vp)| (p.rotation[i] - reference_rotation[i] - rotation) * (vp * fill))
-        .sum::<Vector3<f64>>()
-        / v;
-    RevKinematics { grad_u, strain, rotation, curvature, microrotation }
+    let mean_rotation =
+        rev.members.iter().zip(&grain_volume).map(|(&i, &vp)| (p.rotation[i] - reference_rotation[i]) * (vp * fill)).sum::<Vector3<f64>>()
+            / v;
+    // Σ V_P = V_R, so ⟨(ϕ_m)_B⟩ = ⟨ϕ̄⟩_B − ϕ.
+    let microrotation = mean_rotation - rotation;
+    let micromorphic_strain = grad_u + permutation_dot(&mean_rotation);
+    RevKinematics { grad_u, strain, rotation, curvature, microrotation, micromorphic_strain }
 }
 
 /// Largest singular value of a 3×3 tensor (the norm of HOMOGENISATION.md §6).
@@ -344,6 +382,13 @@ pub struct RevRow {
     pub curvature: f64,
     /// |⟨(ϕ_m)_B⟩|, rad.
     pub microrotation: f64,
+    /// ||sym⟨ε̄⟩|| and |⟨ē⟩| = |axl⟨ε̄⟩| of the micropolar strain.
+    pub micropolar_strain_sym: f64,
+    pub micropolar_strain_axial: f64,
+    /// W_sf and W_mp (J/m³) and the micropolar share of the work.
+    pub w_sf: f64,
+    pub w_mp: f64,
+    pub micropolar_share: f64,
     /// Empty, or why the REV has no averages (then the numbers are NaN).
     pub error: String,
 }
@@ -372,6 +417,11 @@ pub fn rev_field(reference: &SimState, current: &SimState, d_r: f64) -> Vec<RevR
                 rotation: f64::NAN,
                 curvature: f64::NAN,
                 microrotation: f64::NAN,
+                micropolar_strain_sym: f64::NAN,
+                micropolar_strain_axial: f64::NAN,
+                w_sf: f64::NAN,
+                w_mp: f64::NAN,
+                micropolar_share: f64::NAN,
                 error: String::new(),
             };
             match build_rev(&geometry, id, d_r) {
@@ -389,6 +439,11 @@ pub fn rev_field(reference: &SimState, current: &SimState, d_r: f64) -> Vec<RevR
                     row.rotation = k.rotation.norm();
                     row.curvature = spectral_norm(&k.curvature);
                     row.microrotation = k.microrotation.norm();
+                    let e = &k.micromorphic_strain;
+                    row.micropolar_strain_sym = spectral_norm(&((e + e.transpose()) * 0.5));
+                    row.micropolar_strain_axial = axial(e).norm();
+                    let w = WorkSplit::new(&s, &k);
+                    (row.w_sf, row.w_mp, row.micropolar_share) = (w.w_sf, w.w_mp, w.micropolar_share());
                 }
             }
             row
@@ -565,6 +620,9 @@ mod tests {
         assert!(k.strain.norm() < 1e-9 * phi.norm(), "ε = {}", k.strain);
         assert!((k.rotation - phi).norm() < 1e-9 * phi.norm(), "ϕ = {:?}", k.rotation);
         assert!(k.curvature.norm() < 1e-9 * phi.norm() / 1e-3 && k.microrotation.norm() < 1e-9 * phi.norm(), "{k:?}");
+        // Grad u = −Eϕ and the grains co-rotate: the micropolar strain vanishes too.
+        assert!(k.micromorphic_strain.norm() < 1e-9 * phi.norm(), "ε̄ = {}", k.micromorphic_strain);
+        assert!((k.grad_u + permutation_dot(&phi)).norm() < 1e-9 * phi.norm());
     }
 
     #[test]
@@ -590,6 +648,33 @@ mod tests {
             // The weights are a correction of an equal area share: they stay positive here.
             assert!(boundary_weights(&reference, &rev).iter().all(|w| *w > 0.0));
         }
+    }
+
+    #[test]
+    fn work_split_by_hand() {
+        // σ = diag(−1, −2, −3) Pa, ε = 1e-3 I: W_sf = ½ (−6e-3) = −3e-3 J/m³.
+        // ϕ_m = (0, 0, 1e-3): E ϕ_m has (0,1) = 1e-3, (1,0) = −1e-3; σ is diagonal → 0.
+        // μ̄ = κ̄ = 2 I: ½ · 12 = 6 J/m³.
+        let stress = RevStress {
+            cauchy: Matrix3::from_diagonal(&Vector3::new(-1.0, -2.0, -3.0)),
+            couple: Matrix3::identity() * 2.0,
+            love_weber: Matrix3::zeros(),
+            resultant: Vector3::zeros(),
+        };
+        let k = RevKinematics {
+            grad_u: Matrix3::zeros(),
+            strain: Matrix3::identity() * 1e-3,
+            rotation: Vector3::zeros(),
+            curvature: Matrix3::identity() * 2.0,
+            microrotation: Vector3::new(0.0, 0.0, 1e-3),
+            micromorphic_strain: Matrix3::zeros(),
+        };
+        let w = WorkSplit::new(&stress, &k);
+        assert!((w.w_sf + 3e-3).abs() < 1e-15 && (w.w_mp - 6.0).abs() < 1e-12 && w.w_ms == 0.0, "{w:?}");
+        assert!((w.micropolar_share() - 6.0 / 6.003).abs() < 1e-12);
+        // E a as defined: (E a)_ij = ε_ijk a_k.
+        let e = permutation_dot(&Vector3::new(1.0, 2.0, 3.0));
+        assert_eq!((e[(0, 1)], e[(1, 2)], e[(2, 0)], e[(1, 0)]), (3.0, 1.0, 2.0, -3.0));
     }
 
     #[test]

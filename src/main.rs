@@ -136,11 +136,11 @@ fn run(cli: Cli) -> Result<()> {
             let d50 = shearlab::homogenisation::d50(&reference);
             let rows = shearlab::homogenisation::rev_field(&reference, &current, dr * d50);
             let mut csv = String::from(
-                "id,x,y,z,members,boundary,volume,cauchy_norm,cauchy_skew,couple_norm,strain_norm,rotation,curvature_norm,microrotation,error\n",
+                "id,x,y,z,members,boundary,volume,cauchy_norm,cauchy_skew,couple_norm,strain_norm,rotation,curvature_norm,microrotation,micropolar_strain_sym,micropolar_strain_axial,w_sf,w_mp,micropolar_share,error\n",
             );
             for r in &rows {
                 csv.push_str(&format!(
-                    "{},{},{},{},{},{},{},{},{},{},{},{},{},{},\"{}\"\n",
+                    "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},\"{}\"\n",
                     r.id,
                     r.position[0],
                     r.position[1],
@@ -155,6 +155,11 @@ fn run(cli: Cli) -> Result<()> {
                     r.rotation,
                     r.curvature,
                     r.microrotation,
+                    r.micropolar_strain_sym,
+                    r.micropolar_strain_axial,
+                    r.w_sf,
+                    r.w_mp,
+                    r.micropolar_share,
                     r.error
                 ));
             }
