@@ -121,3 +121,42 @@ pub fn run(n: usize, steps: u64, threads: &[usize]) -> Result<Vec<BenchRow>, Sim
     }
     Ok(rows)
 }
+
+/// One timed REV field (all grains, one REV each).
+#[derive(Debug, Clone, Serialize)]
+pub struct RevBenchRow {
+    pub particles: usize,
+    pub threads: usize,
+    /// d_R / d50.
+    pub ratio: f64,
+    pub mean_members: f64,
+    pub degenerate: usize,
+    pub seconds: f64,
+}
+
+/// Times [`crate::homogenisation::rev_field`] on the benchmark packing of `n` grains after
+/// `steps` steps of relaxation (so there are displacements, rotations and contacts), for each
+/// thread count.
+pub fn rev_field_bench(n: usize, steps: u64, ratio: f64, threads: &[usize]) -> Result<Vec<RevBenchRow>, SimError> {
+    let reference = bench_state(n, 1);
+    let mut sim = Simulation::new(reference.clone(), 2)?;
+    sim.run_steps(steps)?;
+    let d_r = ratio * crate::homogenisation::d50(&reference);
+    let mut rows = vec![];
+    for &t in threads {
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(t).build().map_err(|e| SimError::Invalid(e.to_string()))?;
+        let start = Instant::now();
+        let field = pool.install(|| crate::homogenisation::rev_field(&reference, &sim.state, d_r));
+        let seconds = start.elapsed().as_secs_f64();
+        let ok: Vec<_> = field.iter().filter(|r| r.error.is_empty()).collect();
+        rows.push(RevBenchRow {
+            particles: n,
+            threads: t,
+            ratio,
+            mean_members: ok.iter().map(|r| r.members as f64).sum::<f64>() / ok.len().max(1) as f64,
+            degenerate: field.len() - ok.len(),
+            seconds,
+        });
+    }
+    Ok(rows)
+}

@@ -43,6 +43,34 @@ pub struct Rev {
     /// Boundary grains ∂R: members with at least one contact with a grain outside the REV
     /// or with a wall, ascending.
     pub boundary: Vec<usize>,
+    /// Touching grain pairs with at least one member (indices into `SimState::pairs`), ascending.
+    pub contacts: Vec<usize>,
+    /// Touching wall contacts of members (indices into `SimState::wall_contacts`), ascending.
+    pub wall_contacts: Vec<usize>,
+}
+
+/// The touching contacts of every grain: built once per state, it makes each REV cost its
+/// members' contacts instead of the whole contact list.
+#[derive(Debug, Clone, Default)]
+pub struct ContactIndex {
+    pairs: Vec<Vec<u32>>,
+    walls: Vec<Vec<u32>>,
+}
+
+impl ContactIndex {
+    /// Indexes the touching contacts of `state`.
+    pub fn new(state: &SimState) -> Self {
+        let n = state.particles.len();
+        let mut idx = ContactIndex { pairs: vec![vec![]; n], walls: vec![vec![]; n] };
+        for (k, c) in state.pairs.iter().enumerate().filter(|(_, c)| c.state.touching) {
+            idx.pairs[c.i as usize].push(k as u32);
+            idx.pairs[c.j as usize].push(k as u32);
+        }
+        for (k, c) in state.wall_contacts.iter().enumerate().filter(|(_, c)| c.state.touching) {
+            idx.walls[c.grain as usize].push(k as u32);
+        }
+        idx
+    }
 }
 
 /// Builds the REV of diameter `d_r` (m) around grain `centre`.
@@ -50,6 +78,11 @@ pub struct Rev {
 /// PERF: members are found by a linear scan (O(N) per REV); the all-grain overlay of issue
 /// #4 needs the cell grid.
 pub fn build_rev(state: &SimState, centre: usize, d_r: f64) -> Result<Rev, RevError> {
+    build_rev_indexed(state, &ContactIndex::new(state), centre, d_r)
+}
+
+/// [`build_rev`] with a prebuilt [`ContactIndex`] of `state` (for many REVs of one state).
+pub fn build_rev_indexed(state: &SimState, index: &ContactIndex, centre: usize, d_r: f64) -> Result<Rev, RevError> {
     let p = &state.particles;
     let xc = p.position[centre];
     let radius = 0.5 * d_r;
@@ -78,8 +111,13 @@ pub fn build_rev(state: &SimState, centre: usize, d_r: f64) -> Result<Rev, RevEr
         return Err(degenerate(volume));
     }
     let inside = |i: usize| members.binary_search(&i).is_ok();
+    let mut contacts: Vec<usize> = members.iter().flat_map(|&m| index.pairs[m].iter().map(|&k| k as usize)).collect();
+    contacts.sort_unstable();
+    contacts.dedup();
+    let wall_contacts: Vec<usize> = members.iter().flat_map(|&m| index.walls[m].iter().map(|&k| k as usize)).collect();
     let mut boundary: Vec<usize> = vec![];
-    for c in state.pairs.iter().filter(|c| c.state.touching) {
+    for &k in &contacts {
+        let c = &state.pairs[k];
         let (i, j) = (c.i as usize, c.j as usize);
         match (inside(i), inside(j)) {
             (true, false) => boundary.push(i),
@@ -87,10 +125,12 @@ pub fn build_rev(state: &SimState, centre: usize, d_r: f64) -> Result<Rev, RevEr
             _ => {}
         }
     }
-    boundary.extend(state.wall_contacts.iter().filter(|c| c.state.touching).map(|c| c.grain as usize).filter(|&g| inside(g)));
+    boundary.extend(wall_contacts.iter().map(|&k| state.wall_contacts[k].grain as usize));
     boundary.sort_unstable();
     boundary.dedup();
-    Ok(Rev { centre, members, centroid, volume, boundary })
+    let mut wall_contacts = wall_contacts;
+    wall_contacts.sort_unstable();
+    Ok(Rev { centre, members, centroid, volume, boundary, contacts, wall_contacts })
 }
 
 /// External loads of one boundary grain (3.61), (3.62).
@@ -127,7 +167,7 @@ pub fn external_loads(state: &SimState, rev: &Rev) -> Vec<ExternalLoad> {
     let inside = |i: usize| rev.members.binary_search(&i).is_ok();
     let mut loads = vec![ExternalLoad { force: Vector3::zeros(), couple: Vector3::zeros() }; rev.boundary.len()];
     let slot = |g: usize| rev.boundary.binary_search(&g).ok();
-    for c in state.pairs.iter().filter(|c| c.state.touching) {
+    for c in rev.contacts.iter().map(|&k| &state.pairs[k]) {
         let (i, j) = (c.i as usize, c.j as usize);
         for (a, other) in [(i, j), (j, i)] {
             if inside(a) && !inside(other) {
@@ -139,7 +179,7 @@ pub fn external_loads(state: &SimState, rev: &Rev) -> Vec<ExternalLoad> {
         }
     }
     let p = &state.particles;
-    for c in state.wall_contacts.iter().filter(|c| c.state.touching) {
+    for c in rev.wall_contacts.iter().map(|&k| &state.wall_contacts[k]) {
         let g = c.grain as usize;
         let Some(k) = slot(g) else { continue };
         // The wall contact's normal is not stored: for a half-space it is the wall's own
@@ -189,7 +229,7 @@ pub fn rev_stress(state: &SimState, rev: &Rev) -> RevStress {
     }
     let inside = |i: usize| rev.members.binary_search(&i).is_ok();
     let mut love_weber = Matrix3::zeros();
-    for c in state.pairs.iter().filter(|c| c.state.touching && inside(c.i as usize) && inside(c.j as usize)) {
+    for c in rev.contacts.iter().map(|&k| &state.pairs[k]).filter(|c| inside(c.i as usize) && inside(c.j as usize)) {
         let (i, j) = (c.i as usize, c.j as usize);
         let (f_on_i, _) = contact_on(state, c, i);
         love_weber += f_on_i * (p.position[j] - p.position[i]).transpose();
@@ -395,13 +435,18 @@ pub struct RevRow {
 
 /// The REV field of a run: one REV of diameter `d_r` (m) per grain, built in `reference`
 /// (geometry, displacements and rotations are measured from it), loaded with the contacts of
-/// `current`. PERF: O(N²) (see [`build_rev`]).
+/// `current`. Runs on rayon's global pool. PERF: the member search is a linear scan per REV
+/// (O(N²) in all).
 pub fn rev_field(reference: &SimState, current: &SimState, d_r: f64) -> Vec<RevRow> {
     // Reference geometry with the current contact network: the linear theory's REV.
     let mut geometry = current.clone();
     geometry.particles.position.clone_from(&reference.particles.position);
     let (x0, phi0) = (&reference.particles.position, &reference.particles.rotation);
+    let index = ContactIndex::new(&geometry);
+    // Every REV is independent: the rows come back in grain order on any thread count.
+    use rayon::prelude::*;
     (0..current.particles.len())
+        .into_par_iter()
         .map(|id| {
             let x = x0[id];
             let mut row = RevRow {
@@ -424,7 +469,7 @@ pub fn rev_field(reference: &SimState, current: &SimState, d_r: f64) -> Vec<RevR
                 micropolar_share: f64::NAN,
                 error: String::new(),
             };
-            match build_rev(&geometry, id, d_r) {
+            match build_rev_indexed(&geometry, &index, id, d_r) {
                 Err(e) => row.error = e.to_string(),
                 Ok(rev) => {
                     let s = rev_stress(&geometry, &rev);

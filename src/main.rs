@@ -66,6 +66,19 @@ enum Command {
         #[arg(long, default_value_t = 2.5)]
         dr: f64,
     },
+    /// Times the all-grain REV field (one REV per grain) on a dense packing.
+    BenchRev {
+        #[arg(long, default_value_t = 6720)]
+        grains: usize,
+        /// Relaxation steps before the field is taken.
+        #[arg(long, default_value_t = 300)]
+        steps: u64,
+        /// d_R / d50.
+        #[arg(long, default_value_t = 2.5)]
+        dr: f64,
+        #[arg(long, value_delimiter = ',', default_value = "1,2")]
+        threads: Vec<usize>,
+    },
     /// Decode a recording and list its entities, components, rows and step ranges.
     Inspect { recording: PathBuf },
     /// Parse a scene, build its state and print the time step and its critical limits.
@@ -172,6 +185,16 @@ fn run(cli: Cli) -> Result<()> {
                 rows.len(),
                 dr * d50
             );
+            Ok(())
+        }
+        Command::BenchRev { grains, steps, dr, threads } => {
+            println!("{:>8} {:>7} {:>6} {:>13} {:>10} {:>9}", "N", "threads", "d_R/d50", "members/REV", "degenerate", "time [s]");
+            for r in shearlab::bench::rev_field_bench(grains, steps, dr, &threads)? {
+                println!(
+                    "{:>8} {:>7} {:>6} {:>13.1} {:>10} {:>9.3}",
+                    r.particles, r.threads, r.ratio, r.mean_members, r.degenerate, r.seconds
+                );
+            }
             Ok(())
         }
         Command::Inspect { recording } => {
