@@ -13,9 +13,9 @@
 //!
 //! End moments (the Timoshenko element with no end offsets in the chord frame)
 //! M_i = EI/(L₀(1+Φ)) [(4+Φ) θ_i + (2−Φ) θ_j], M_j = EI/(L₀(1+Φ)) [(2−Φ) θ_i + (4+Φ) θ_j],
-//! shear V = (M_i + M_j) × e₁ / L₀. The particles receive the reactions: on i N e₁ − V − M_i
-//! + T e₁ (force, moment), on j −N e₁ + V − M_j − T e₁. Their total moment about any point
-//! vanishes (M ⊥ e₁).
+//! shear V = (M_i + M_j) × e₁ / L₀. The particles receive the reactions: grain i gets the
+//! force N e₁ − V and the moment T e₁ − M_i; grain j the force −N e₁ + V and the moment
+//! −T e₁ − M_j. Their total moment about any point vanishes (M ⊥ e₁).
 
 use nalgebra::{UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
