@@ -10,7 +10,7 @@ use std::time::Instant;
 
 use serde::Serialize;
 
-use crate::dem::material::{HertzModulus, Material, NormalDamping, NormalLawKind, TangentialStiffness};
+use crate::dem::material::{Material, NormalDamping, TangentialStiffness};
 use crate::dem::packing::{box_of_walls, random_dense_packing};
 use crate::dem::timestep::rayleigh_step;
 use crate::dem::{SimError, SimState, Simulation};
@@ -34,22 +34,11 @@ pub struct BenchRow {
 
 fn bench_material() -> Vec<Material> {
     let sand = Material {
-        name: "bench".into(),
-        density: 2500.0,
-        youngs_modulus: 1e8,
-        poisson_ratio: 0.3,
-        rigid: false,
-        normal_law: NormalLawKind::Hertz,
-        modulus: HertzModulus::Textbook,
-        linear_stiffness: None,
         normal_damping: NormalDamping::Restitution(0.5),
         tangential_stiffness: TangentialStiffness::Mindlin,
-        tangential_damping: 0.0,
         static_friction: 0.5,
         dynamic_friction: 0.5,
-        rolling_shape: 0.0,
-        rolling_limit: 2.1,
-        rolling_damping: false,
+        ..Material::elastic("bench", 2500.0, 1e8, 0.3)
     };
     let wall = Material { name: "wall".into(), rigid: true, ..sand.clone() };
     vec![sand, wall]

@@ -507,26 +507,14 @@ pub fn d50(state: &SimState) -> f64 {
 mod tests {
     use super::*;
     use crate::dem::contact::{ContactState, PairContact};
-    use crate::dem::material::{HertzModulus, Material, NormalDamping, NormalLawKind, TangentialStiffness};
+    use crate::dem::material::{Material, TangentialStiffness};
 
     fn material() -> Material {
         Material {
-            name: "m".into(),
-            density: 2500.0,
-            youngs_modulus: 1e8,
-            poisson_ratio: 0.3,
-            rigid: false,
-            normal_law: NormalLawKind::Hertz,
-            modulus: HertzModulus::Textbook,
-            linear_stiffness: None,
-            normal_damping: NormalDamping::None,
             tangential_stiffness: TangentialStiffness::Mindlin,
-            tangential_damping: 0.0,
             static_friction: 0.5,
             dynamic_friction: 0.5,
-            rolling_shape: 0.0,
-            rolling_limit: 2.1,
-            rolling_damping: false,
+            ..Material::elastic("m", 2500.0, 1e8, 0.3)
         }
     }
 

@@ -101,6 +101,30 @@ pub struct Material {
 }
 
 impl Material {
+    /// An elastic, frictionless Hertz material (textbook E*, no damping, no rolling
+    /// resistance, ζ = 2.1) with density `density` (kg/m³), Young's modulus `youngs_modulus`
+    /// (Pa) and Poisson ratio `poisson_ratio`; set the other fields with struct update syntax.
+    pub fn elastic(name: &str, density: f64, youngs_modulus: f64, poisson_ratio: f64) -> Self {
+        Self {
+            name: name.into(),
+            density,
+            youngs_modulus,
+            poisson_ratio,
+            rigid: false,
+            normal_law: NormalLawKind::Hertz,
+            modulus: HertzModulus::Textbook,
+            linear_stiffness: None,
+            normal_damping: NormalDamping::None,
+            tangential_stiffness: TangentialStiffness::Constant(0.0),
+            tangential_damping: 0.0,
+            static_friction: 0.0,
+            dynamic_friction: 0.0,
+            rolling_shape: 0.0,
+            rolling_limit: 2.1,
+            rolling_damping: false,
+        }
+    }
+
     /// Shear modulus G = E/(2(1+ν)) in Pa.
     pub fn shear_modulus(&self) -> f64 {
         self.youngs_modulus / (2.0 * (1.0 + self.poisson_ratio))
@@ -379,22 +403,10 @@ pub(crate) mod tests {
 
     pub fn glass() -> Material {
         Material {
-            name: "glass".into(),
-            density: 2800.0,
-            youngs_modulus: 4.8e10,
-            poisson_ratio: 0.2,
-            rigid: false,
-            normal_law: NormalLawKind::Hertz,
-            modulus: HertzModulus::Textbook,
-            linear_stiffness: None,
-            normal_damping: NormalDamping::None,
             tangential_stiffness: TangentialStiffness::Mindlin,
-            tangential_damping: 0.0,
             static_friction: 0.35,
             dynamic_friction: 0.35,
-            rolling_shape: 0.0,
-            rolling_limit: 2.1,
-            rolling_damping: false,
+            ..Material::elastic("glass", 2800.0, 4.8e10, 0.2)
         }
     }
 

@@ -1,29 +1,12 @@
 //! Builders shared by the verification tests.
 
 use nalgebra::Vector3;
-use shearlab::dem::material::{HertzModulus, Material, NormalDamping, NormalLawKind, TangentialStiffness};
+use shearlab::dem::material::{Material, NormalLawKind};
 use shearlab::dem::{Motion, SimState, Simulation, Wall, WallShape};
 
 /// An elastic frictionless Hertz material.
 pub fn hertz_material(name: &str, e: f64, nu: f64, rho: f64) -> Material {
-    Material {
-        name: name.into(),
-        density: rho,
-        youngs_modulus: e,
-        poisson_ratio: nu,
-        rigid: false,
-        normal_law: NormalLawKind::Hertz,
-        modulus: HertzModulus::Textbook,
-        linear_stiffness: None,
-        normal_damping: NormalDamping::None,
-        tangential_stiffness: TangentialStiffness::Constant(0.0),
-        tangential_damping: 0.0,
-        static_friction: 0.0,
-        dynamic_friction: 0.0,
-        rolling_shape: 0.0,
-        rolling_limit: 2.1,
-        rolling_damping: false,
-    }
+    Material::elastic(name, rho, e, nu)
 }
 
 /// A linear-spring material with stiffness `k` (N/m).
