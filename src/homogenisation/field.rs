@@ -87,6 +87,10 @@ pub struct RevRow {
     pub volume: f64,
     /// ν_R (current configuration).
     pub solid_fraction: f64,
+    /// Isoperimetric quality 36π V_R²/A³ of the hull (1 for a ball, 0.30 for a regular
+    /// tetrahedron, → 0 for a flat one): the smallest REVs of a polydisperse packing are often
+    /// slivers whose boundary averages amplify the grain-scale scatter (area/V_R is large).
+    pub hull_quality: f64,
     /// Largest patch-test residual of the two configurations (see `RevGeometry`): the relative
     /// error an affine field's gradient can have; round-off (a check).
     pub patch_residual: f64,
@@ -154,6 +158,7 @@ impl RevRow {
             bonds: 0,
             volume: nan,
             solid_fraction: nan,
+            hull_quality: nan,
             patch_residual: nan,
             resultant: nan,
             love_weber_gap: nan,
@@ -197,6 +202,7 @@ impl RevRow {
             bonds: a.rev.bonds.len(),
             volume: g.volume,
             solid_fraction: g.solid_fraction,
+            hull_quality: 36.0 * std::f64::consts::PI * g.volume * g.volume / g.area.powi(3),
             patch_residual: g.patch_residual.max(k.patch_residual),
             resultant: s.resultant.norm(),
             love_weber_gap: spectral_norm(&(s.cauchy - s.love_weber)),
@@ -250,6 +256,7 @@ pub struct Quantity {
 pub const QUANTITIES: &[Quantity] = &[
     Quantity { name: "volume", symbol: "V_R", unit: "m³", get: |r| r.volume },
     Quantity { name: "solid_fraction", symbol: "ν_R", unit: "1", get: |r| r.solid_fraction },
+    Quantity { name: "hull_quality", symbol: "36π V²/A³", unit: "1", get: |r| r.hull_quality },
     Quantity { name: "patch_residual", symbol: "patch residual", unit: "1", get: |r| r.patch_residual },
     Quantity { name: "resultant", symbol: "|Σ f_ex|", unit: "N", get: |r| r.resultant },
     Quantity { name: "love_weber_gap", symbol: "||⟨T⟩ − T_LW||", unit: "Pa", get: |r| r.love_weber_gap },

@@ -200,6 +200,9 @@ fn uniform_particle_stress_by_hand_and_cross_check() {
     // faces of cells a/2 further out). ⟨T_M − T⟩ is exactly that difference.
     assert!((s.stress_difference - (s.particle_stress - s.cauchy)).norm() < 1e-12 * scale);
     assert!((s.cauchy[(0, 0)] + 2.25 * f / (A * A)).abs() < 1e-9 * scale);
+    // The row: the cube's hull quality is 36π (2a)⁶/(24 a²)³ = π/6.
+    let row = &rev_rows(&st, &st, &[MIDDLE], BLOCK)[0];
+    assert!((row.hull_quality - std::f64::consts::PI / 6.0).abs() < 1e-12, "{}", row.hull_quality);
 }
 
 #[test]
@@ -631,4 +634,6 @@ fn field_rows_do_not_depend_on_the_thread_count() {
     let ok: Vec<_> = one.iter().filter(|r| r.is_ok()).collect();
     assert!(ok.len() > 150, "{} of 200 REVs evaluated", ok.len());
     assert!(ok.iter().all(|r| r.microstrain > 0.0 && r.stress_difference.is_finite() && r.w_ms.is_finite()));
+    // The hull quality is 36π V²/A³ ≤ 1 (isoperimetric inequality; 1 only for a ball).
+    assert!(ok.iter().all(|r| r.hull_quality > 0.0 && r.hull_quality < 1.0));
 }
