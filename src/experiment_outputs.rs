@@ -222,6 +222,7 @@ pub fn analyse_band(
     std::fs::create_dir_all(out).map_err(|e| e.to_string())?;
     let files = write_band_outputs(out, &report, &input, &fields).map_err(|e| format!("writing the band outputs: {e}"))?;
     let width = report.width.as_ref();
+    let separation = if current.bonds.is_empty() { None } else { band_separation(current, &report, &include, 2.0, 5) };
     let summary = json!({
         "step": current.step,
         "reference_step": reference.step,
@@ -235,7 +236,76 @@ pub fn analyse_band(
         "band_grains": report.band_grains.len(),
         "detected_from": if bonded { "broken-bond fraction" } else { "frictional dissipation since the reference, per grain volume" },
         "grains_left_specimen": left,
+        "separation": separation,
         "notes": report.notes,
     });
     Ok((summary, files))
+}
+
+/// Separation of a bonded specimen along its band (thesis §5.2: fully separated "when the
+/// percentage of broken bonds along the shearing direction is larger than 50 % throughout the
+/// complete width of the sample").
+///
+/// Bonds: every bond ever created (intact and broken) between two `include`d grains (those
+/// still with the specimen: fragments flung out do not count) whose midpoint, in the current
+/// positions, lies inside the band (between its half-maximum edges, or within half the voting slab when it
+/// has no width). They are binned along the band's dip direction, across the specimen, into bins
+/// `bin_d50` d50 wide; a bin counts when it holds at least `min_bonds` bonds. The specimen is
+/// separated when every counted bin has more than half of its bonds broken.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct Separation {
+    /// Bin width along the dip, m.
+    pub bin_m: f64,
+    /// Per counted bin: centre along the dip (m, from the band centre), bonds, broken share.
+    pub bins: Vec<(f64, usize, f64)>,
+    /// The smallest broken share over the counted bins.
+    pub min_share: f64,
+    /// Broken share over all bonds in the band.
+    pub share: f64,
+    /// Every counted bin above 50 % broken.
+    pub separated: bool,
+}
+
+/// [`Separation`] of `st` along the band of `report`.
+pub fn band_separation(
+    st: &SimState,
+    report: &crate::band::BandReport,
+    include: &[bool],
+    bin_d50: f64,
+    min_bonds: usize,
+) -> Option<Separation> {
+    let x = &st.particles.position;
+    let (lo, hi) = match &report.width {
+        Some(w) => (w.lower_m, w.upper_m),
+        None => (-0.5 * report.slab_width_m, 0.5 * report.slab_width_m),
+    };
+    let bin_m = bin_d50 * report.d50_m;
+    let mut cells: std::collections::BTreeMap<i64, (usize, usize)> = Default::default();
+    let pairs = st.bonds.bonds.iter().map(|b| (b.i, b.j, false)).chain(st.bonds.broken.iter().map(|b| (b.i, b.j, true)));
+    for (i, j, broken) in pairs {
+        if !include[i as usize] || !include[j as usize] {
+            continue;
+        }
+        let m = 0.5 * (x[i as usize] + x[j as usize]);
+        let d = report.normal.dot(&m) - report.offset_m;
+        if d < lo || d > hi {
+            continue;
+        }
+        let along = report.dip.dot(&(m - report.centre_m));
+        let cell = cells.entry((along / bin_m).floor() as i64).or_default();
+        cell.0 += 1;
+        cell.1 += broken as usize;
+    }
+    let total: usize = cells.values().map(|c| c.0).sum();
+    let broken: usize = cells.values().map(|c| c.1).sum();
+    let bins: Vec<(f64, usize, f64)> = cells
+        .iter()
+        .filter(|(_, c)| c.0 >= min_bonds)
+        .map(|(&k, c)| ((k as f64 + 0.5) * bin_m, c.0, c.1 as f64 / c.0 as f64))
+        .collect();
+    if bins.is_empty() {
+        return None;
+    }
+    let min_share = bins.iter().map(|b| b.2).fold(f64::INFINITY, f64::min);
+    Some(Separation { bin_m, bins, min_share, share: broken as f64 / total as f64, separated: min_share > 0.5 })
 }

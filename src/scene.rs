@@ -183,6 +183,10 @@ pub struct MaterialSpec {
     /// Whether grains of this material touch each other (membranes: false).
     #[serde(default = "yes")]
     pub self_contact: bool,
+    /// A frictionless rigid surface (rigid materials only): no tangential force on the grains
+    /// touching it, whatever their friction.
+    #[serde(default)]
+    pub smooth: bool,
 }
 
 fn yes() -> bool {
@@ -382,6 +386,11 @@ pub struct SpecimenSpec {
     pub material: String,
     /// Material of the container, platens and plane-strain walls (rigid).
     pub wall_material: String,
+    /// Material of the plane-strain walls in depth (front/back) and of the side walls of a
+    /// specimen without membranes, if it differs from `wall_material` (e.g. a `smooth` one:
+    /// lubricated walls that do not carry the specimen by friction).
+    #[serde(default)]
+    pub side_wall_material: Option<String>,
     /// Mean coordination number at which inflation stops.
     #[serde(default = "default_coordination")]
     pub target_coordination: Positive,
@@ -689,6 +698,14 @@ impl Scene {
                     "the linear normal law needs linear_stiffness".into(),
                 ));
             }
+            if m.smooth && !m.rigid {
+                return Err(self.error_at(
+                    "smooth",
+                    f.materials[..k].iter().filter(|o| o.smooth).count(),
+                    format!("materials[{k}].smooth"),
+                    format!("true on \"{}\", which is not rigid: only a rigid wall can be smooth", m.name),
+                ));
+            }
         }
         let mut occurrence = 0;
         for (k, p) in f.particles.iter().enumerate() {
@@ -786,6 +803,9 @@ impl Scene {
         if let Some(sp) = &f.specimen {
             self.material_index(&sp.material, "material", occurrence, "specimen.material".into())?;
             self.material_index(&sp.wall_material, "wall_material", 0, "specimen.wall_material".into())?;
+            if let Some(side) = &sp.side_wall_material {
+                self.material_index(side, "side_wall_material", 0, "specimen.side_wall_material".into())?;
+            }
             if sp.count == 0 {
                 return Err(self.error_at("count", 0, "specimen.count".into(), "0: a specimen needs grains".into()));
             }
@@ -874,6 +894,7 @@ impl Scene {
                 rolling_limit: m.rolling_limit.0,
                 rolling_damping: m.rolling_damping,
                 self_contact: m.self_contact,
+                smooth: m.smooth,
             })
             .collect()
     }
@@ -905,6 +926,7 @@ impl Scene {
             grading: self.grading(sp)?,
             material: index(&sp.material),
             wall_material: index(&sp.wall_material),
+            side_wall_material: index(sp.side_wall_material.as_deref().unwrap_or(&sp.wall_material)),
             target_coordination: sp.target_coordination.0,
             membrane: sp
                 .membrane

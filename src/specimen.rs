@@ -22,6 +22,8 @@ pub struct SpecimenPlan {
     pub grading: Grading,
     pub material: u16,
     pub wall_material: u16,
+    /// Material of the plane-strain walls in depth and of membrane-less side walls.
+    pub side_wall_material: u16,
     pub target_coordination: f64,
     /// (node material, node radius m, spacing m, stiffness N/m).
     pub membrane: Option<(u16, f64, f64, f64)>,
@@ -83,7 +85,7 @@ pub fn prepare(
     for (x, r) in x.into_iter().zip(r) {
         st.particles.push(x, r, density, plan.material);
     }
-    let wm = plan.wall_material;
+    let (wm, sm) = (plan.wall_material, plan.side_wall_material);
     // The inflation may have compacted its container (the target coordination needed more
     // than the grading's full size): the boundary goes where the grains ended up.
     let shape = match (plan.shape, report.container) {
@@ -105,16 +107,16 @@ pub fn prepare(
         Shape::PlaneStrain { width, height, depth } => {
             st.walls.push(plane("platen_bottom", Vector3::z(), Vector3::zeros(), wm));
             st.walls.push(plane("platen_top", -Vector3::z(), Vector3::new(0.0, 0.0, height), wm));
-            st.walls.push(plane("wall_front", Vector3::y(), Vector3::new(0.0, -0.5 * depth, 0.0), wm));
-            st.walls.push(plane("wall_back", -Vector3::y(), Vector3::new(0.0, 0.5 * depth, 0.0), wm));
+            st.walls.push(plane("wall_front", Vector3::y(), Vector3::new(0.0, -0.5 * depth, 0.0), sm));
+            st.walls.push(plane("wall_back", -Vector3::y(), Vector3::new(0.0, 0.5 * depth, 0.0), sm));
             match plan.membrane {
                 Some((mat, radius, spacing, stiffness)) => {
                     let sheets = add_membranes(st, width, height, depth, radius, spacing, mat, stiffness);
                     st.membranes.extend(sheets);
                 }
                 None => {
-                    st.walls.push(plane("side_left", Vector3::x(), Vector3::new(-0.5 * width, 0.0, 0.0), wm));
-                    st.walls.push(plane("side_right", -Vector3::x(), Vector3::new(0.5 * width, 0.0, 0.0), wm));
+                    st.walls.push(plane("side_left", Vector3::x(), Vector3::new(-0.5 * width, 0.0, 0.0), sm));
+                    st.walls.push(plane("side_right", -Vector3::x(), Vector3::new(0.5 * width, 0.0, 0.0), sm));
                 }
             }
         }

@@ -102,6 +102,11 @@ pub struct Material {
     /// particles overlap their neighbours by design and are joined by springs instead.
     #[serde(default = "yes")]
     pub self_contact: bool,
+    /// A frictionless rigid surface (default false): grains touching it feel no tangential
+    /// force, whatever their own friction (lubricated plane-strain walls). A rigid wall
+    /// otherwise takes the grain's friction coefficients.
+    #[serde(default)]
+    pub smooth: bool,
 }
 
 fn yes() -> bool {
@@ -131,6 +136,7 @@ impl Material {
             rolling_limit: 2.1,
             rolling_damping: false,
             self_contact: true,
+            smooth: false,
         }
     }
 
@@ -339,7 +345,8 @@ pub fn mix(a: &Material, b: &Material) -> Result<PairParams, MaterialError> {
             geometric_mean(x, y)
         }
     };
-    let rolling_shape = pick(a.rolling_shape, b.rolling_shape);
+    let smooth = (a.rigid && a.smooth) || (b.rigid && b.smooth);
+    let rolling_shape = if smooth { 0.0 } else { pick(a.rolling_shape, b.rolling_shape) };
     let rolling_stiffness = match (rolling_shape > 0.0, k_lin) {
         (false, _) => 0.0,
         (true, Some(k)) => k,
@@ -352,8 +359,8 @@ pub fn mix(a: &Material, b: &Material) -> Result<PairParams, MaterialError> {
         normal,
         tangential,
         tangential_damping: pick(a.tangential_damping, b.tangential_damping),
-        static_friction: pick(a.static_friction, b.static_friction),
-        dynamic_friction: pick(a.dynamic_friction, b.dynamic_friction),
+        static_friction: if smooth { 0.0 } else { pick(a.static_friction, b.static_friction) },
+        dynamic_friction: if smooth { 0.0 } else { pick(a.dynamic_friction, b.dynamic_friction) },
         rolling_shape,
         rolling_limit: pick(a.rolling_limit, b.rolling_limit),
         rolling_stiffness,
