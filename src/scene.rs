@@ -806,6 +806,28 @@ impl Scene {
             if let Some(side) = &sp.side_wall_material {
                 self.material_index(side, "side_wall_material", 0, "specimen.side_wall_material".into())?;
             }
+            // The grains touch the membrane nodes and the walls from the first step: a pair of
+            // materials without a common law is a scene error, not a failure at step 0.
+            let materials = self.materials();
+            let find = |name: &str| f.materials.iter().position(|m| m.name == name).expect("checked");
+            let grain = &materials[find(&sp.material)];
+            let mut partners = vec![("wall_material", "wall_material", &sp.wall_material)];
+            if let Some(side) = &sp.side_wall_material {
+                partners.push(("side_wall_material", "side_wall_material", side));
+            }
+            if let Some(m) = &sp.membrane {
+                partners.push(("membrane", "membrane.material", &m.material));
+            }
+            for (key, field, name) in partners {
+                if let Err(e) = crate::dem::material::mix(grain, &materials[find(name)]) {
+                    return Err(self.error_at(
+                        key,
+                        0,
+                        format!("specimen.{field}"),
+                        format!("\"{name}\" cannot touch the grains' material \"{}\": {e}", sp.material),
+                    ));
+                }
+            }
             if sp.count == 0 {
                 return Err(self.error_at("count", 0, "specimen.count".into(), "0: a specimen needs grains".into()));
             }
