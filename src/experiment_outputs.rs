@@ -16,7 +16,7 @@ use serde_json::json;
 use crate::band::{BandInput, BandParams, BandSearch, SliceField, detect_band, write_band_outputs};
 use crate::chart::{Chart, Series};
 use crate::dem::SimState;
-use crate::experiment::{Experiment, Section};
+use crate::experiment::{Experiment, Section, stayed_with_specimen};
 use crate::output::write_atomic;
 
 fn chart(path: &Path, title: &str, x: &str, y: &str, points: Vec<(f64, f64)>) -> io::Result<()> {
@@ -181,8 +181,8 @@ fn band_analysis(exp: &Experiment, st: &SimState, out: &Path, files: &mut Vec<St
 /// `out` ([`crate::band::write_band_outputs`]); returns the summary and the files written.
 ///
 /// Grains: those of `material` that move freely (driven layers and membrane nodes out) and
-/// stayed with the specimen (moved less than a quarter of its height: ejected fragments and
-/// escaped grains out, counted). Indicator: the broken fraction of the initial bonds where
+/// stayed with the specimen in `current` ([`stayed_with_specimen`]: ejected fragments and
+/// escaped grains out, counted as `grains_left_specimen`). Indicator: the broken fraction of the initial bonds where
 /// bonds broke (Figs 5.3, 5.6), else the frictional dissipation since `reference` per grain
 /// volume (Fig 5.7); the profile and the polarisation use the rotations since `reference`.
 pub fn analyse_band(
@@ -197,14 +197,10 @@ pub fn analyse_band(
     if p0.len() != p.len() {
         return Err(format!("the reference has {} particles, the state {}", p0.len(), p.len()));
     }
-    let mine = |i: usize| p.material[i] == material;
-    let (zlo, zhi) = (0..p.len())
-        .filter(|&i| mine(i))
-        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), i| (a.min(p0.position[i].z), b.max(p0.position[i].z)));
-    let height = zhi - zlo;
-    let stayed: Vec<bool> = (0..p.len()).map(|i| (p.position[i] - p0.position[i]).norm() < 0.25 * height).collect();
-    let include: Vec<bool> = (0..p.len()).map(|i| mine(i) && p.motion[i].is_free() && stayed[i]).collect();
-    let left = (0..p.len()).filter(|&i| mine(i) && !stayed[i]).count();
+    let mine: Vec<bool> = p.material.iter().map(|&m| m == material).collect();
+    let stayed = stayed_with_specimen(&p.position, &p.radius, &mine);
+    let include: Vec<bool> = (0..p.len()).map(|i| mine[i] && p.motion[i].is_free() && stayed[i]).collect();
+    let left = (0..p.len()).filter(|&i| mine[i] && !stayed[i]).count();
     let rotation: Vec<nalgebra::Vector3<f64>> = (0..p.len()).map(|i| p.rotation[i] - p0.rotation[i]).collect();
     let broken: Vec<f64> = (0..p.len()).map(|i| current.bonds.broken_fraction(i)).collect();
     let dissipation: Vec<f64> =
