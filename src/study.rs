@@ -12,19 +12,27 @@
 //!
 //! REV selection: inside the band = grains with |n·x − offset| < width/2, outside = grains with
 //! |n·x − offset| > 1.5 width, in the positions of one chosen state (by default the last saved
-//! one, where the band was detected). Centres are kept away from the specimen's bounding box by
-//! min(d_R/2, a quarter of the box) per axis where enough candidates remain, then picked evenly
-//! spread by farthest-point sampling from the candidate nearest to the candidates' centroid
-//! (ties: lower index), so the choice is deterministic.
+//! one, where the band was detected). Candidates are the free grains (driven layers and membrane
+//! nodes out) that stayed with the specimen ([`crate::experiment::stayed_with_specimen`]) in the
+//! selection state and in every state the study evaluates them in (work, sweep: the analysed
+//! state; series: the last saved state). They are ordered by farthest-point sampling from the
+//! candidate nearest to the candidates' centroid (ties: lower index), those at least
+//! min(d_R/2, a quarter of the box) per axis inside the specimen's bounding box first, so the
+//! order is deterministic and evenly spread. The centres are the first N candidates in that
+//! order whose REVs have averages ([`RevRow::is_ok`]) in the checked states (work: the analysed
+//! state; sweep: the analysed state at the smallest and largest d_R; series: the selection and
+//! the last saved state): a degenerate REV is replaced by the next candidate. What was left out
+//! and replaced is written to `*_selection.json` and the notes ([`Selection`]).
 
 use std::path::{Path, PathBuf};
 
 use nalgebra::Vector3;
-use serde::Deserialize;
+use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
 use crate::chart::{Chart, FieldSlice, OVERLAY_RED, Series, SliceLine};
 use crate::dem::SimState;
+use crate::experiment::stayed_with_specimen;
 use crate::homogenisation::{QUANTITIES, Quantity, RevRow, grains, rev_rows};
 use crate::output::{state_file, write_atomic};
 
@@ -221,7 +229,8 @@ impl Band {
 }
 
 /// Inside or outside the band.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "lowercase")]
 pub enum Side {
     Inside,
     Outside,
@@ -236,38 +245,253 @@ impl Side {
     }
 }
 
-/// Up to `n` REV centre grains of `state` on `side` of `band`, evenly spread (module docs), kept
-/// `margin` (m) away from the grains' bounding box per axis where possible. Ascending.
+/// The REV centre candidates of `state` on `side` of `band` in selection order (module docs):
+/// free grains that stayed with the specimen in `state` and in every state of `also`, those
+/// `margin` (m; at most a quarter of the box per axis) inside the bounding box of the specimen's
+/// grains first. Lazy: each next candidate costs one pass over the candidates.
+pub struct Candidates<'a> {
+    x: &'a [Vector3<f64>],
+    ids: Vec<usize>,
+    interior: Vec<bool>,
+    /// Distance to the nearest candidate handed out so far, m (infinite before the first).
+    nearest: Vec<f64>,
+    taken: Vec<bool>,
+    first: Option<usize>,
+    /// Grains (membrane nodes excluded) on the side in `state`.
+    pub on_side: usize,
+    /// Of those, left out as driven (not free in `state`).
+    pub driven: usize,
+    /// Of those, left out as not with the specimen in `state` or a state of `also`.
+    pub left_specimen: usize,
+}
+
+impl<'a> Candidates<'a> {
+    pub fn new(state: &'a SimState, band: &Band, side: Side, margin: f64, also: &[&SimState]) -> Self {
+        let p = &state.particles;
+        let x = &p.position;
+        let grains = grains(state);
+        let mut is_grain = vec![false; p.len()];
+        for &i in &grains {
+            is_grain[i] = true;
+        }
+        let with = stayed_with_specimen(x, &p.radius, &is_grain);
+        let with_also: Vec<Vec<bool>> = also
+            .iter()
+            .map(|s| {
+                let mut g = vec![false; s.particles.len()];
+                for i in crate::homogenisation::grains(s) {
+                    g[i] = true;
+                }
+                stayed_with_specimen(&s.particles.position, &s.particles.radius, &g)
+            })
+            .collect();
+        let stayed = |i: usize| with[i] && with_also.iter().all(|w| w.get(i).copied().unwrap_or(false));
+        let on_side: Vec<usize> = grains.iter().copied().filter(|&i| band.holds(side, &x[i])).collect();
+        let driven = on_side.iter().filter(|&&i| !p.motion[i].is_free()).count();
+        let left_specimen = on_side.iter().filter(|&&i| p.motion[i].is_free() && !stayed(i)).count();
+        let ids: Vec<usize> = on_side.iter().copied().filter(|&i| p.motion[i].is_free() && stayed(i)).collect();
+        // The specimen's box: its grains only (a fragment 30 mm away must not widen it).
+        let body: Vec<usize> = grains.iter().copied().filter(|&i| with[i]).collect();
+        let lo = body.iter().fold(Vector3::repeat(f64::INFINITY), |a, &i| a.inf(&x[i]));
+        let hi = body.iter().fold(Vector3::repeat(f64::NEG_INFINITY), |a, &i| a.sup(&x[i]));
+        let m = Vector3::from_fn(|a, _| margin.min(0.25 * (hi[a] - lo[a])).max(0.0));
+        let interior: Vec<bool> = ids.iter().map(|&i| (0..3).all(|a| x[i][a] >= lo[a] + m[a] && x[i][a] <= hi[a] - m[a])).collect();
+        // The first: nearest the centroid of the interior candidates (of all if none is interior).
+        let pool: Vec<usize> = (0..ids.len()).filter(|&k| interior[k]).collect();
+        let pool = if pool.is_empty() { (0..ids.len()).collect() } else { pool };
+        let first = (!pool.is_empty()).then(|| {
+            let mid = pool.iter().map(|&k| x[ids[k]]).sum::<Vector3<f64>>() / pool.len() as f64;
+            *pool.iter().min_by(|&&a, &&b| (x[ids[a]] - mid).norm().total_cmp(&(x[ids[b]] - mid).norm()).then(a.cmp(&b))).unwrap()
+        });
+        let n = ids.len();
+        Candidates {
+            x,
+            ids,
+            interior,
+            nearest: vec![f64::INFINITY; n],
+            taken: vec![false; n],
+            first,
+            on_side: on_side.len(),
+            driven,
+            left_specimen,
+        }
+    }
+
+    /// Candidates in all.
+    pub fn len(&self) -> usize {
+        self.ids.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.ids.is_empty()
+    }
+}
+
+impl Iterator for Candidates<'_> {
+    type Item = usize;
+
+    fn next(&mut self) -> Option<usize> {
+        let k = match self.first.take() {
+            Some(k) => k,
+            // Farthest from those handed out, interior first; ties: the lower index.
+            None => (0..self.ids.len()).filter(|&k| !self.taken[k]).max_by(|&a, &b| {
+                self.interior[a].cmp(&self.interior[b]).then(self.nearest[a].total_cmp(&self.nearest[b])).then(b.cmp(&a))
+            })?,
+        };
+        self.taken[k] = true;
+        let pick = self.x[self.ids[k]];
+        for (d, &i) in self.nearest.iter_mut().zip(&self.ids) {
+            *d = d.min((self.x[i] - pick).norm());
+        }
+        Some(self.ids[k])
+    }
+}
+
+/// Up to `n` REV centre grains of `state` on `side` of `band`: the first `n` [`Candidates`]
+/// (margin in m), their REVs unchecked. Ascending.
 pub fn select_centres(state: &SimState, band: &Band, side: Side, n: usize, margin: f64) -> Vec<usize> {
-    let x = &state.particles.position;
-    let all: Vec<usize> = grains(state).into_iter().filter(|&i| band.holds(side, &x[i])).collect();
-    if all.is_empty() || n == 0 {
-        return vec![];
-    }
-    let ids = grains(state);
-    let lo = ids.iter().fold(Vector3::repeat(f64::INFINITY), |a, &i| a.inf(&x[i]));
-    let hi = ids.iter().fold(Vector3::repeat(f64::NEG_INFINITY), |a, &i| a.sup(&x[i]));
-    let m = Vector3::from_fn(|a, _| margin.min(0.25 * (hi[a] - lo[a])).max(0.0));
-    let interior: Vec<usize> =
-        all.iter().copied().filter(|&i| (0..3).all(|a| x[i][a] >= lo[a] + m[a] && x[i][a] <= hi[a] - m[a])).collect();
-    let candidates = if interior.len() >= n { interior } else { all };
-    let mid = candidates.iter().map(|&i| x[i]).sum::<Vector3<f64>>() / candidates.len() as f64;
-    let first = *candidates.iter().min_by(|&&a, &&b| (x[a] - mid).norm().total_cmp(&(x[b] - mid).norm()).then(a.cmp(&b))).unwrap();
-    let mut chosen = vec![first];
-    let mut nearest: Vec<f64> = candidates.iter().map(|&i| (x[i] - x[first]).norm()).collect();
-    while chosen.len() < n.min(candidates.len()) {
-        let (k, _) = nearest.iter().enumerate().max_by(|a, b| a.1.total_cmp(b.1).then(b.0.cmp(&a.0))).unwrap();
-        let pick = candidates[k];
-        if nearest[k] <= 0.0 {
-            break;
-        }
-        chosen.push(pick);
-        for (d, &i) in nearest.iter_mut().zip(&candidates) {
-            *d = d.min((x[i] - x[pick]).norm());
-        }
-    }
+    let mut chosen: Vec<usize> = Candidates::new(state, band, side, margin, &[]).take(n).collect();
     chosen.sort_unstable();
     chosen
+}
+
+/// A candidate whose REV had no averages, replaced by the next one.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct FailedRev {
+    pub id: usize,
+    /// Step of the checked state where it failed, and why.
+    pub step: u64,
+    pub error: String,
+}
+
+/// How the REV centres of one side were found: the centres, what was left out, what was
+/// replaced. Written to the study's `*_selection.json`, summarised in its notes.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Selection {
+    pub side: Side,
+    /// The smallest REV diameter checked (its half is the margin), m.
+    pub diameter: f64,
+    pub asked: usize,
+    /// The centres, ascending: their REVs have averages in every checked state.
+    pub centres: Vec<usize>,
+    /// The state whose positions picked them, and the states their REVs were checked in.
+    pub selection_step: u64,
+    pub checked_steps: Vec<u64>,
+    /// Grains (membrane nodes excluded) on the side in the selection state.
+    pub on_side: usize,
+    /// Of those, left out: driven (not free) …
+    pub driven: usize,
+    /// … or not with the specimen in the selection state or a checked state.
+    pub left_specimen: usize,
+    /// Candidates left.
+    pub candidates: usize,
+    /// Candidates tried whose REV had no averages, in the order tried (each replaced by the next).
+    pub failed: Vec<FailedRev>,
+}
+
+impl Selection {
+    /// The first `n` [`Candidates`] of `state` with the specimen in every state of `checks` whose
+    /// REVs have averages in every state of `checks` at every diameter of `diameters` (m, the
+    /// smallest sets the margin d_R/2), kinematics from `reference`.
+    pub fn pick(
+        reference: &SimState,
+        state: &SimState,
+        band: &Band,
+        side: Side,
+        n: usize,
+        diameters: &[f64],
+        checks: &[&SimState],
+    ) -> Selection {
+        let smallest = diameters.iter().copied().fold(f64::INFINITY, f64::min);
+        Self::pick_with(state, band, side, n, smallest, checks, rev_check(reference, checks, diameters))
+    }
+
+    /// The first `n` [`Candidates`] (margin `diameter`/2, m; with the specimen in every state of
+    /// `also`) that `check` passes. `check` gets a batch of grains and returns, per grain, `None`
+    /// or the (step, error) of its first failing REV; batches are tried in order, so the result
+    /// does not depend on their size.
+    pub fn pick_with(
+        state: &SimState,
+        band: &Band,
+        side: Side,
+        n: usize,
+        diameter: f64,
+        also: &[&SimState],
+        check: impl Fn(&[usize]) -> Vec<Option<(u64, String)>>,
+    ) -> Selection {
+        let mut c = Candidates::new(state, band, side, 0.5 * diameter, also);
+        let mut sel = Selection {
+            side,
+            diameter,
+            asked: n,
+            centres: vec![],
+            selection_step: state.step,
+            checked_steps: also.iter().map(|s| s.step).collect(),
+            on_side: c.on_side,
+            driven: c.driven,
+            left_specimen: c.left_specimen,
+            candidates: c.len(),
+            failed: vec![],
+        };
+        while sel.centres.len() < n {
+            let batch: Vec<usize> = c.by_ref().take((n - sel.centres.len()).max(8)).collect();
+            if batch.is_empty() {
+                break;
+            }
+            for (id, err) in batch.iter().zip(check(&batch)) {
+                if sel.centres.len() == n {
+                    break;
+                }
+                match err {
+                    None => sel.centres.push(*id),
+                    Some((step, error)) => sel.failed.push(FailedRev { id: *id, step, error }),
+                }
+            }
+        }
+        sel.centres.sort_unstable();
+        sel
+    }
+
+    /// One line for the notes.
+    pub fn note(&self) -> String {
+        let side = self.side.name();
+        let replaced = self.failed.len();
+        let pool = format!(
+            "{} grains on this side in step {}: {} driven and {} that left the specimen left out, {} candidates",
+            self.on_side, self.selection_step, self.driven, self.left_specimen, self.candidates
+        );
+        if self.centres.len() == self.asked {
+            format!("{side}: {} REVs as asked ({pool}; {replaced} REVs without averages replaced by the next candidates)", self.asked)
+        } else {
+            format!(
+                "{side}: only {} of the {} REVs asked for ({pool}, all tried; {replaced} of them had REVs without averages)",
+                self.centres.len(),
+                self.asked
+            )
+        }
+    }
+}
+
+/// The check of [`Selection::pick`]: the REVs of every diameter of `diameters` (m) in every
+/// state of `states` (kinematics from `reference`).
+fn rev_check<'a>(
+    reference: &'a SimState,
+    states: &'a [&'a SimState],
+    diameters: &'a [f64],
+) -> impl Fn(&[usize]) -> Vec<Option<(u64, String)>> + 'a {
+    move |ids: &[usize]| {
+        let mut out: Vec<Option<(u64, String)>> = vec![None; ids.len()];
+        for st in states {
+            for &d_r in diameters {
+                for (o, row) in out.iter_mut().zip(rev_rows(reference, st, ids, d_r)) {
+                    if o.is_none() && !row.is_ok() {
+                        *o = Some((st.step, row.error));
+                    }
+                }
+            }
+        }
+        out
+    }
 }
 
 /// Arithmetic means of every [`QUANTITIES`] entry over the REVs that have averages.
@@ -562,6 +786,8 @@ pub struct StudyOptions {
 pub struct StudyReport {
     pub files: Vec<PathBuf>,
     pub notes: Vec<String>,
+    /// How the REV centres were found, per side (and per d_R of a series).
+    pub selections: Vec<Selection>,
 }
 
 /// The default chart quantities of the time series (Figs 6.4, 6.8–6.10).
@@ -613,57 +839,78 @@ fn setup(dir: &Path, opts: &StudyOptions) -> Result<Setup, StudyError> {
 }
 
 impl Setup {
-    fn centres(&self, revs: usize, d_r: f64) -> (Vec<usize>, Vec<usize>) {
-        let inside = select_centres(&self.select, &self.band, Side::Inside, revs, 0.5 * d_r);
-        let outside = select_centres(&self.select, &self.band, Side::Outside, revs, 0.5 * d_r);
-        (inside, outside)
+    /// The centres of `side` ([`Selection::pick`]): REVs of every diameter of `diameters` (m)
+    /// checked in every state of `checks`.
+    fn pick(&self, side: Side, revs: usize, diameters: &[f64], checks: &[&SimState]) -> Selection {
+        Selection::pick(&self.reference, &self.select, &self.band, side, revs, diameters, checks)
     }
 
-    /// An error without REVs in the band; a note when a side has fewer than asked for.
-    fn check(&self, inside: &[usize], outside: Option<&[usize]>, revs: usize) -> Result<Vec<String>, StudyError> {
-        if inside.is_empty() {
-            return Err(StudyError::Invalid { what: "band".into(), reason: "no grain lies inside it in the selection state".into() });
+    /// Records the selections in `report` (notes, `path` as JSON); an error without REVs in
+    /// the band.
+    fn record(&self, report: &mut StudyReport, path: PathBuf, selections: Vec<Selection>) -> Result<(), StudyError> {
+        for sel in &selections {
+            report.notes.push(sel.note());
         }
-        let mut notes = vec![];
-        if inside.len() < revs {
-            notes.push(format!("asked for {revs} REVs inside the band, found {}", inside.len()));
+        let json = serde_json::json!({
+            "rule": format!(
+                "candidates: free grains on the side in the selection state that stayed with the specimen (neighbour clusters, surface gap {} d50, clusters of at least {} of the grains or the largest) in it and in every checked state; the first N in farthest-point order whose REVs have averages in every checked state",
+                crate::experiment::SPECIMEN_GAP_D50,
+                crate::experiment::SPECIMEN_MIN_SHARE
+            ),
+            "selections": selections,
+        });
+        write_file(
+            &path,
+            &serde_json::to_vec_pretty(&json)
+                .map_err(|e| StudyError::Invalid { what: path.display().to_string(), reason: e.to_string() })?,
+        )?;
+        report.files.push(path);
+        if let Some(sel) = selections.iter().find(|s| s.side == Side::Inside && s.centres.is_empty()) {
+            return Err(StudyError::Invalid { what: "band".into(), reason: format!("no REV centre inside it: {}", sel.note()) });
         }
-        if let Some(o) = outside
-            && o.len() < revs
-        {
-            notes.push(format!("asked for {revs} REVs outside the band, found {}", o.len()));
-        }
-        Ok(notes)
+        report.selections.extend(selections);
+        Ok(())
     }
 }
 
+/// Notes on the REV rows without averages of `rows`, in `what` (the selection only checked some
+/// states or sizes).
+fn failed_rows_note(what: &str, failed: usize, total: usize) -> Option<String> {
+    (failed > 0).then(|| format!("{what}: {failed} of {total} REV rows without averages (see the CSV's _ok columns)"))
+}
+
 /// (b) `shearlab study RUN series`: for every d_R/d50 of `ratios`, the mean of every quantity over
-/// `opts.revs` REVs inside and outside the band at every saved state from the reference on.
+/// `opts.revs` REVs inside and outside the band at every saved state from the reference on. The
+/// REVs are checked in the selection state and the last saved state.
 pub fn run_series(dir: &Path, ratios: &[f64], opts: &StudyOptions) -> Result<StudyReport, StudyError> {
     let s = setup(dir, opts)?;
     let qs = chart_quantities(&opts.quantities, SERIES_QUANTITIES)?;
     let mut report = StudyReport { notes: s.notes.clone(), ..Default::default() };
-    let picks: Vec<(f64, Vec<usize>, Vec<usize>)> = ratios
-        .iter()
-        .map(|&r| {
-            let (i, o) = s.centres(opts.revs, r * s.d50);
-            (r, i, o)
-        })
-        .collect();
-    for (r, i, o) in &picks {
-        report.notes.extend(s.check(i, Some(o), opts.revs)?);
-        let path = s.out.join(format!("series_dr{}_revs.csv", tag(*r)));
-        write_file(&path, centres_csv(&s.select, &s.band, &[(Side::Inside, i), (Side::Outside, o)]).as_bytes())?;
+    let steps: Vec<u64> = s.steps.iter().copied().filter(|&st| st >= s.reference_step).collect();
+    let last_step = *steps.last().unwrap_or(&s.select.step);
+    let last = if last_step == s.select.step { None } else { Some(load_state(dir, last_step)?) };
+    let checks: Vec<&SimState> = std::iter::once(&s.select).chain(last.as_ref()).collect();
+    let mut picks: Vec<(f64, Vec<usize>, Vec<usize>)> = vec![];
+    for &r in ratios {
+        let d_r = r * s.d50;
+        let (i, o) = (s.pick(Side::Inside, opts.revs, &[d_r], &checks), s.pick(Side::Outside, opts.revs, &[d_r], &checks));
+        let path = s.out.join(format!("series_dr{}_revs.csv", tag(r)));
+        write_file(&path, centres_csv(&s.select, &s.band, &[(Side::Inside, &i.centres), (Side::Outside, &o.centres)]).as_bytes())?;
         report.files.push(path);
+        picks.push((r, i.centres.clone(), o.centres.clone()));
+        s.record(&mut report, s.out.join(format!("series_dr{}_selection.json", tag(r))), vec![i, o])?;
     }
     let mut rows: Vec<Vec<SeriesRow>> = vec![vec![]; ratios.len()];
-    for &step in s.steps.iter().filter(|&&st| st >= s.reference_step) {
+    for &step in &steps {
         let current = load_state(dir, step)?;
         for (k, (r, i, o)) in picks.iter().enumerate() {
             rows[k].push(series_row(&s.reference, &current, i, o, r * s.d50));
         }
     }
     for ((r, _, _), rows) in picks.iter().zip(&rows) {
+        let failed = rows.iter().map(|w| w.inside.count - w.inside.ok + w.outside.count - w.outside.ok).sum();
+        let total = rows.iter().map(|w| w.inside.count + w.outside.count).sum();
+        report.notes.extend(failed_rows_note(&format!("series d_R/d50 = {r}, over {} states", rows.len()), failed, total));
         let path = s.out.join(format!("series_dr{}.csv", tag(*r)));
         write_file(&path, series_csv(rows).as_bytes())?;
         report.files.push(path);
@@ -677,19 +924,25 @@ pub fn run_series(dir: &Path, ratios: &[f64], opts: &StudyOptions) -> Result<Stu
 }
 
 /// (c) `shearlab study RUN sweep`: the means over `opts.revs` REVs in the band at `step` (the last
-/// saved state if `None`) for every d_R/d50 of `ratios`.
+/// saved state if `None`) for every d_R/d50 of `ratios`. The REVs are checked at the smallest and
+/// the largest size.
 pub fn run_sweep(dir: &Path, step: Option<u64>, ratios: &[f64], opts: &StudyOptions) -> Result<StudyReport, StudyError> {
     let s = setup(dir, opts)?;
     let qs = chart_quantities(&opts.quantities, SWEEP_QUANTITIES)?;
     let step = step.unwrap_or(*s.steps.last().expect("never empty"));
     let current = load_state(dir, step)?;
     let smallest = ratios.iter().cloned().fold(f64::INFINITY, f64::min);
-    let (inside, _) = s.centres(opts.revs, smallest * s.d50);
+    let largest = ratios.iter().cloned().fold(f64::NEG_INFINITY, f64::max);
+    let inside = s.pick(Side::Inside, opts.revs, &[smallest * s.d50, largest * s.d50], &[&current]);
     let mut report = StudyReport { notes: s.notes.clone(), ..Default::default() };
-    report.notes.extend(s.check(&inside, None, opts.revs)?);
-    let rows = sweep(&s.reference, &current, &inside, s.d50, ratios);
+    let centres = inside.centres.clone();
+    s.record(&mut report, s.out.join(format!("sweep_step{step}_selection.json")), vec![inside])?;
+    let rows = sweep(&s.reference, &current, &centres, s.d50, ratios);
+    let failed = rows.iter().map(|w| w.means.count - w.means.ok).sum();
+    let total = rows.iter().map(|w| w.means.count).sum();
+    report.notes.extend(failed_rows_note(&format!("sweep over {} sizes", rows.len()), failed, total));
     let path = s.out.join(format!("sweep_step{step}_revs.csv"));
-    write_file(&path, centres_csv(&s.select, &s.band, &[(Side::Inside, &inside)]).as_bytes())?;
+    write_file(&path, centres_csv(&s.select, &s.band, &[(Side::Inside, &centres)]).as_bytes())?;
     report.files.push(path);
     let path = s.out.join(format!("sweep_step{step}.csv"));
     write_file(&path, sweep_csv(&rows).as_bytes())?;
@@ -703,17 +956,18 @@ pub fn run_sweep(dir: &Path, step: Option<u64>, ratios: &[f64], opts: &StudyOpti
 }
 
 /// (d) `shearlab study RUN work`: the work split of `opts.revs` REVs in and out of the band at
-/// `step` (the last saved state if `None`), d_R = `ratio` d50.
+/// `step` (the last saved state if `None`), d_R = `ratio` d50. The REVs are checked at `step`.
 pub fn run_work(dir: &Path, step: Option<u64>, ratio: f64, opts: &StudyOptions) -> Result<StudyReport, StudyError> {
     let s = setup(dir, opts)?;
     let step = step.unwrap_or(*s.steps.last().expect("never empty"));
     let current = load_state(dir, step)?;
     let d_r = ratio * s.d50;
-    let (inside, outside) = s.centres(opts.revs, d_r);
+    let (inside, outside) = (s.pick(Side::Inside, opts.revs, &[d_r], &[&current]), s.pick(Side::Outside, opts.revs, &[d_r], &[&current]));
     let mut report = StudyReport { notes: s.notes.clone(), ..Default::default() };
-    report.notes.extend(s.check(&inside, Some(&outside), opts.revs)?);
-    let rows = work(&s.reference, &current, &inside, &outside, d_r);
+    let (i, o) = (inside.centres.clone(), outside.centres.clone());
     let base = format!("work_step{step}_dr{}", tag(ratio));
+    s.record(&mut report, s.out.join(format!("{base}_selection.json")), vec![inside, outside])?;
+    let rows = work(&s.reference, &current, &i, &o, d_r);
     let path = s.out.join(format!("{base}.csv"));
     write_file(&path, work_csv(&rows).as_bytes())?;
     report.files.push(path);
@@ -723,9 +977,7 @@ pub fn run_work(dir: &Path, step: Option<u64>, ratio: f64, opts: &StudyOptions) 
         report.files.push(path);
     }
     let failed = rows.iter().filter(|w| !w.row.is_ok()).count();
-    if failed > 0 {
-        report.notes.push(format!("{failed} REVs without averages (see the error column)"));
-    }
+    report.notes.extend(failed_rows_note("work", failed, rows.len()));
     Ok(report)
 }
 
@@ -964,6 +1216,54 @@ mod tests {
         assert_eq!(select_centres(&st, &band, Side::Inside, 15, 1.5e-3), inside, "deterministic");
         // Asking for more than there are returns them all.
         assert_eq!(select_centres(&st, &band, Side::Inside, 10_000, 0.0).len(), 3 * 4 * 20);
+    }
+
+    #[test]
+    fn candidates_are_free_grains_with_the_specimen_and_failed_revs_are_replaced() {
+        let mut st = grid_state();
+        let band = Band::new(Vector3::z(), 10e-3, 3e-3).unwrap();
+        // A grain flung 40 mm off the specimen but inside the band's slab: farthest-point
+        // sampling would take it second (farthest from everything) if it were a candidate.
+        let flung = st.particles.push(Vector3::new(60e-3, 1e-3, 10e-3), 0.5e-3, 2500.0, 0);
+        // The band's grains of the row y = 0 are driven.
+        let x = st.particles.position.clone();
+        let driven: Vec<usize> = (0..x.len()).filter(|&i| band.holds(Side::Inside, &x[i]) && x[i].y == 0.0).collect();
+        for &i in &driven {
+            st.particles.motion[i] = crate::dem::Motion { velocity: Some(Vector3::zeros()), angular_velocity: Some(Vector3::zeros()) };
+        }
+        let c = Candidates::new(&st, &band, Side::Inside, 1.5e-3, &[]);
+        // 3 × 4 × 20 lattice grains in the band, one row of 3 × 20 driven, and the flung grain.
+        assert_eq!((c.on_side, c.driven, c.left_specimen, c.len()), (241, 60, 1, 180));
+        let order: Vec<usize> = c.collect();
+        assert_eq!(order.len(), 180);
+        assert!(!order.contains(&flung) && !order.iter().any(|i| driven.contains(i)));
+        // The box is the specimen's (the flung grain does not widen it): the first 96 are the
+        // interior sites (x, z 1.5 mm inside, y a quarter of 3 mm), then the rest.
+        assert!(order[..96].iter().all(|&i| x[i].x >= 1.5e-3 && x[i].x <= 17.5e-3 && x[i].y >= 0.75e-3 && x[i].y <= 2.25e-3));
+        // Every REV of an even grain "fails": the centres are the first 10 odd grains of the
+        // order, the even ones tried before the 10th are the replaced ones, in order.
+        let check = |ids: &[usize]| ids.iter().map(|&i| (i % 2 == 0).then(|| (7, format!("planted {i}")))).collect();
+        let sel = Selection::pick_with(&st, &band, Side::Inside, 10, 3e-3, &[], check);
+        let mut want: Vec<usize> = order.iter().copied().filter(|i| i % 2 == 1).take(10).collect();
+        let tenth = order.iter().position(|&i| i == want[9]).unwrap();
+        want.sort_unstable();
+        assert_eq!(sel.centres, want);
+        let replaced: Vec<usize> = order[..tenth].iter().copied().filter(|i| i % 2 == 0).collect();
+        assert_eq!(sel.failed.iter().map(|f| f.id).collect::<Vec<_>>(), replaced);
+        assert!(sel.failed.iter().all(|f| f.step == 7 && f.error == format!("planted {}", f.id)));
+        assert!(sel.note().starts_with("inside: 10 REVs as asked"), "{}", sel.note());
+        // Candidates that run out: said so, with every candidate tried.
+        let none = |ids: &[usize]| ids.iter().map(|_| Some((7, "planted".to_string()))).collect();
+        let sel = Selection::pick_with(&st, &band, Side::Inside, 10, 3e-3, &[], none);
+        assert!(sel.centres.is_empty() && sel.failed.len() == 180);
+        assert!(sel.note().starts_with("inside: only 0 of the 10 REVs asked for"), "{}", sel.note());
+        // A grain with the specimen in the selection state but flung in a checked state is no
+        // candidate either.
+        let mut later = st.clone();
+        later.particles.position[order[0]] = Vector3::new(-50e-3, 0.0, 10e-3);
+        let c = Candidates::new(&st, &band, Side::Inside, 1.5e-3, &[&later]);
+        assert_eq!((c.left_specimen, c.len()), (2, 179));
+        assert!(!c.into_iter().any(|i| i == order[0]));
     }
 
     #[test]
