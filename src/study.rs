@@ -269,9 +269,9 @@ impl<'a> Candidates<'a> {
     pub fn new(state: &'a SimState, band: &Band, side: Side, margin: f64, also: &[&SimState]) -> Self {
         let p = &state.particles;
         let x = &p.position;
-        let grains = grains(state);
+        let all = grains(state);
         let mut is_grain = vec![false; p.len()];
-        for &i in &grains {
+        for &i in &all {
             is_grain[i] = true;
         }
         let with = stayed_with_specimen(x, &p.radius, &is_grain);
@@ -279,19 +279,19 @@ impl<'a> Candidates<'a> {
             .iter()
             .map(|s| {
                 let mut g = vec![false; s.particles.len()];
-                for i in crate::homogenisation::grains(s) {
+                for i in grains(s) {
                     g[i] = true;
                 }
                 stayed_with_specimen(&s.particles.position, &s.particles.radius, &g)
             })
             .collect();
         let stayed = |i: usize| with[i] && with_also.iter().all(|w| w.get(i).copied().unwrap_or(false));
-        let on_side: Vec<usize> = grains.iter().copied().filter(|&i| band.holds(side, &x[i])).collect();
+        let on_side: Vec<usize> = all.iter().copied().filter(|&i| band.holds(side, &x[i])).collect();
         let driven = on_side.iter().filter(|&&i| !p.motion[i].is_free()).count();
         let left_specimen = on_side.iter().filter(|&&i| p.motion[i].is_free() && !stayed(i)).count();
         let ids: Vec<usize> = on_side.iter().copied().filter(|&i| p.motion[i].is_free() && stayed(i)).collect();
         // The specimen's box: its grains only (a fragment 30 mm away must not widen it).
-        let body: Vec<usize> = grains.iter().copied().filter(|&i| with[i]).collect();
+        let body: Vec<usize> = all.iter().copied().filter(|&i| with[i]).collect();
         let lo = body.iter().fold(Vector3::repeat(f64::INFINITY), |a, &i| a.inf(&x[i]));
         let hi = body.iter().fold(Vector3::repeat(f64::NEG_INFINITY), |a, &i| a.sup(&x[i]));
         let m = Vector3::from_fn(|a, _| margin.min(0.25 * (hi[a] - lo[a])).max(0.0));
@@ -317,7 +317,7 @@ impl<'a> Candidates<'a> {
         }
     }
 
-    /// Candidates in all.
+    /// The candidates in all (free grains on the side with the specimen).
     pub fn len(&self) -> usize {
         self.ids.len()
     }
@@ -383,7 +383,7 @@ pub struct Selection {
     pub driven: usize,
     /// … or not with the specimen in the selection state or a checked state.
     pub left_specimen: usize,
-    /// Candidates left.
+    /// The candidates that remained (free, with the specimen), tried in order until N passed.
     pub candidates: usize,
     /// Candidates tried whose REV had no averages, in the order tried (each replaced by the next).
     pub failed: Vec<FailedRev>,
