@@ -239,12 +239,20 @@ impl Side {
 /// Up to `n` REV centre grains of `state` on `side` of `band`, evenly spread (module docs), kept
 /// `margin` (m) away from the grains' bounding box per axis where possible. Ascending.
 pub fn select_centres(state: &SimState, band: &Band, side: Side, n: usize, margin: f64) -> Vec<usize> {
+    select_centres_among(state, &grains(state), band, side, n, margin)
+}
+
+/// [`select_centres`] among the grains `ids` of `state` only (indices into its particles; out of
+/// range ones are skipped), with the margin (m) from their bounding box: e.g. the grains that
+/// stayed with a specimen, so that fragments ejected at a brittle failure neither become
+/// centres nor stretch the box. Ascending.
+pub fn select_centres_among(state: &SimState, ids: &[usize], band: &Band, side: Side, n: usize, margin: f64) -> Vec<usize> {
     let x = &state.particles.position;
-    let all: Vec<usize> = grains(state).into_iter().filter(|&i| band.holds(side, &x[i])).collect();
+    let ids: Vec<usize> = ids.iter().copied().filter(|&i| i < x.len()).collect();
+    let all: Vec<usize> = ids.iter().copied().filter(|&i| band.holds(side, &x[i])).collect();
     if all.is_empty() || n == 0 {
         return vec![];
     }
-    let ids = grains(state);
     let lo = ids.iter().fold(Vector3::repeat(f64::INFINITY), |a, &i| a.inf(&x[i]));
     let hi = ids.iter().fold(Vector3::repeat(f64::NEG_INFINITY), |a, &i| a.sup(&x[i]));
     let m = Vector3::from_fn(|a, _| margin.min(0.25 * (hi[a] - lo[a])).max(0.0));
@@ -964,6 +972,25 @@ mod tests {
         assert_eq!(select_centres(&st, &band, Side::Inside, 15, 1.5e-3), inside, "deterministic");
         // Asking for more than there are returns them all.
         assert_eq!(select_centres(&st, &band, Side::Inside, 10_000, 0.0).len(), 3 * 4 * 20);
+    }
+
+    #[test]
+    fn selection_among_some_grains_ignores_the_others() {
+        // Two grains ejected 0.5 m and 1 m away, in the band's slab: they stretch the box of all
+        // grains to a metre, so the nearer one is interior and, the farthest point from the
+        // rest, is picked by select_centres.
+        let mut st = grid_state();
+        st.particles.push(Vector3::new(0.5, 1e-3, 10e-3), 0.5e-3, 2500.0, 0);
+        st.particles.push(Vector3::new(1.0, 1e-3, 10e-3), 0.5e-3, 2500.0, 0);
+        let stray = st.particles.len() - 2;
+        let band = Band::new(Vector3::z(), 10e-3, 3e-3).unwrap();
+        assert!(select_centres(&st, &band, Side::Inside, 15, 1.5e-3).contains(&stray));
+        let ids: Vec<usize> = (0..stray).collect();
+        let inside = select_centres_among(&st, &ids, &band, Side::Inside, 15, 1.5e-3);
+        // Without it: the grid's own selection, the margin from the grid's box.
+        assert_eq!(inside, select_centres(&grid_state(), &band, Side::Inside, 15, 1.5e-3));
+        // Out-of-range indices are skipped, not a panic.
+        assert_eq!(select_centres_among(&st, &[stray + 5], &band, Side::Inside, 3, 0.0), Vec::<usize>::new());
     }
 
     #[test]

@@ -1,15 +1,20 @@
 //! The experiment scenes on their reduced variants (SCENES.md; issue #3): a membrane-confined
 //! specimen carries the confining pressure, and a bonded cylinder fails in compression along a
-//! band of broken bonds that is absent before the peak.
+//! band of broken bonds that is absent before the peak; homogenised over REVs on that failed
+//! state (HOMOGENISATION.md §7, issue #4), the micromorphic stress difference is larger in the
+//! band than outside at d_R/d50 = 2.5, and ||⟨T_M − T⟩||/||⟨T⟩||, |axl⟨T⟩|/||⟨T⟩|| and ||⟨M̄⟩||
+//! of the band REVs shrink from d_R/d50 = 2.5 to 6 (the same run: no second experiment).
 
 use std::path::PathBuf;
 
 use bevy::prelude::App;
 use nalgebra::{Matrix3, Vector3};
-use shearlab::band::{BandInput, BandParams, detect_band};
+use shearlab::band::{BandInput, BandParams, BandReport, detect_band};
 use shearlab::dem::{SimState, WallShape};
+use shearlab::homogenisation::{RevRow, rev_rows};
 use shearlab::runner::{DemExperiment, DemSimulation, DemStatus, finish_plugins, headless_app};
 use shearlab::scene::Scene;
+use shearlab::study::{Band, Side, select_centres_among};
 
 fn root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
@@ -196,5 +201,109 @@ fn bonded_cylinder_fails_along_a_band_of_broken_bonds() {
     let input = BandInput { positions: &before.2, rotations: &before.1, radii: &p.radius, include: Some(&include), indicator: None };
     if let Ok(r) = detect_band(&input, &params) {
         assert!(!r.localisation.localised, "a band before the peak (strain {}): {:?}", before.0, r.localisation);
+    }
+    // The same failed state, homogenised: the indicators concentrate in the band and shrink
+    // with the REV size (HOMOGENISATION.md §7; thesis §6.2, Figs 6.6–6.7). Reference: the
+    // state the experiment saved at the start of loading.
+    let out = root().join("target/test-out/uniaxial-band");
+    let step0 = exp.load_start_step().expect("loading started");
+    let path = shearlab::runner::state_file(&out, step0);
+    let reference: SimState = serde_json::from_slice(&std::fs::read(&path).unwrap()).unwrap();
+    indicators_concentrate_in_the_band_and_shrink(&reference, st, &end, &include);
+}
+
+/// Mean and standard error of the mean of `v` (n ≥ 2).
+fn mean_and_error(v: &[f64]) -> (f64, f64) {
+    let n = v.len() as f64;
+    let mean = v.iter().sum::<f64>() / n;
+    let var = v.iter().map(|a| (a - mean) * (a - mean)).sum::<f64>() / (n - 1.0);
+    (mean, (var / n).sqrt())
+}
+
+/// The REV indicators of thesis chapter 6 on the failed bonded cylinder (`current`, band `end`
+/// detected on the grains `include`), kinematics from `reference`.
+///
+/// REVs: 10 centres inside the band (the slab between its half-maximum edges) and 10 outside
+/// it (more than 1.5 widths from its centre plane), evenly spread among the grains that move
+/// freely and stayed with the specimen (fragments ejected at the failure fly off by ~0.1 m and
+/// would otherwise be picked and stretch the bounding box), d_R/2 at the smallest size from
+/// those grains' bounding box (as `shearlab study` does). d50: the grains' median diameter
+/// (`homogenisation::d50`, as the study commands use; 0.277 mm here, the specimen ~9.4 d50
+/// wide, the band's FWHM ~3.2 of these d50). Sizes d_R/d50 = 2.5 (7–9 grains per REV), 4 and 6
+/// (~60–70 grains; larger REVs would span the ~14 d50 high free part of the specimen).
+///
+/// Indicators: ||⟨T_M − T⟩|| (micromorphic stress difference, Figs 6.6–6.7) and |axl⟨T⟩| (the
+/// skew-symmetric Cauchy stress, Fig 6.7), each divided by ||⟨T⟩|| of the same REV, and
+/// ||⟨M̄⟩|| (couple stress, Fig 6.8). Why normalised: every (1/V_R) Σ_∂R average shares the hull
+/// volume V_R of the centres, which underestimates the REV's volume most for the smallest,
+/// sliver-like REVs (hull quality 0.1–0.4 at 2.5 d50), so ||⟨T⟩|| itself falls ~3× from 2.5 to
+/// 6 d50; the ratio removes that common factor and the stress level of each REV, leaving the
+/// size effect of the fluctuations. The couple stress is kept raw, as §7 states it: relative
+/// to ||⟨T⟩|| d50 it does not shrink on this specimen (see below).
+///
+/// Thresholds: statistical, from the REVs themselves, no factor fitted to a run. A fluctuation
+/// of the grain-scale loads averaged over the N_b ∝ (d_R/d50)² boundary grains falls like
+/// 1/√N_b ∝ d50/d_R, a factor 2.4 from 2.5 to 6 d50 (e^0.88). The claim asserted is that the
+/// band REVs shrink at all, beyond their scatter: the paired log ratio ln(q(2.5)/q(6)) over the
+/// band REVs that have averages at every size has a mean above 2 standard errors (one-sided
+/// ~96 % with 8–9 degrees of freedom). Measured: 0.72 ± 0.18 (||⟨T_M − T⟩||/||⟨T⟩||),
+/// 0.82 ± 0.31 (|axl⟨T⟩|/||⟨T⟩||), 1.02 ± 0.29 (||⟨M̄⟩||), i.e. 2.1×, 2.3×, 2.8×, near the
+/// 1/√N_b scaling. Concentration: at 2.5 d50 the band mean of ||⟨T_M − T⟩||/||⟨T⟩|| must exceed
+/// the outside mean; measured 0.80 vs 0.59 (1.36×), a thin margin (the difference is ~1.1
+/// combined standard errors with 10 REVs a side). |axl⟨T⟩|/||⟨T⟩|| (1.4×, 0.7 standard errors)
+/// and ||⟨M̄⟩|| (0.8×) are not resolved in or out of the band on this small specimen: they are
+/// printed, not asserted. At least 8 of the 10 REVs a side must have averages (too few grains
+/// within d_R/2 around a large grain, a hull without volume): the paired statistic needs them.
+fn indicators_concentrate_in_the_band_and_shrink(reference: &SimState, current: &SimState, end: &BandReport, include: &[bool]) {
+    let x = &current.particles.position;
+    let d50 = shearlab::homogenisation::d50(reference);
+    let band = match &end.width {
+        Some(w) => Band::new(end.normal, end.offset_m + 0.5 * (w.lower_m + w.upper_m), w.upper_m - w.lower_m),
+        None => Band::new(end.normal, end.offset_m, end.slab_width_m),
+    }
+    .unwrap();
+    let ids: Vec<usize> = (0..x.len()).filter(|&i| include[i]).collect();
+    let sizes = [2.5, 4.0, 6.0];
+    let margin = 0.5 * sizes[0] * d50;
+    let inside = select_centres_among(current, &ids, &band, Side::Inside, 10, margin);
+    let outside = select_centres_among(current, &ids, &band, Side::Outside, 10, margin);
+    assert!(inside.len() == 10 && outside.len() == 10, "REV centres: {} inside, {} outside the band {band:?}", inside.len(), outside.len());
+    let rows: Vec<Vec<RevRow>> = sizes.iter().map(|&r| rev_rows(reference, current, &inside, r * d50)).collect();
+    let rows_out = rev_rows(reference, current, &outside, sizes[0] * d50);
+    for (r, rs) in sizes.iter().zip(&rows) {
+        let ok = rs.iter().filter(|r| r.is_ok()).count();
+        assert!(ok >= 8, "d_R/d50 = {r}: only {ok} of 10 band REVs have averages: {:?}", rs.iter().map(|r| &r.error).collect::<Vec<_>>());
+    }
+    let ok_out: Vec<&RevRow> = rows_out.iter().filter(|r| r.is_ok()).collect();
+    assert!(ok_out.len() >= 8, "only {} of 10 REVs outside the band have averages", ok_out.len());
+    let paired: Vec<usize> = (0..inside.len()).filter(|&k| rows.iter().all(|rs| rs[k].is_ok())).collect();
+    type Get = fn(&RevRow) -> f64;
+    let indicators: [(&str, Get); 3] = [
+        ("||<T_M - T>||/||<T>||", |r| r.stress_difference / r.cauchy),
+        ("|axl<T>|/||<T>||", |r| r.cauchy_skew / r.cauchy),
+        ("||<M>|| (N/m)", |r| r.couple),
+    ];
+    for (k, (name, get)) in indicators.iter().enumerate() {
+        let band_means: Vec<f64> =
+            rows.iter().map(|rs| mean_and_error(&paired.iter().map(|&i| get(&rs[i])).collect::<Vec<_>>()).0).collect();
+        let (out_mean, _) = mean_and_error(&ok_out.iter().map(|r| get(r)).collect::<Vec<_>>());
+        let logs: Vec<f64> = paired.iter().map(|&i| (get(&rows[0][i]) / get(&rows[2][i])).ln()).collect();
+        let (shrink, error) = mean_and_error(&logs);
+        eprintln!(
+            "{name}: band mean at d_R/d50 = {sizes:?}: {band_means:.3?}, outside at {}: {out_mean:.3e}; ln(q(2.5)/q(6)) = {shrink:.2} ± {error:.2} over {} REVs",
+            sizes[0],
+            paired.len()
+        );
+        assert!(
+            shrink > 2.0 * error,
+            "{name} does not shrink in the band from 2.5 to 6 d50: ln ratio {shrink:.3} ± {error:.3}; band means {band_means:?}"
+        );
+        if k == 0 {
+            assert!(
+                band_means[0] > out_mean,
+                "{name} at 2.5 d50: band mean {:.3e} not above the outside mean {out_mean:.3e}",
+                band_means[0]
+            );
+        }
     }
 }
