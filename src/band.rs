@@ -317,7 +317,8 @@ pub struct BandReport {
     pub grains: usize,
     /// Votes K (≤ ⌈qN⌉: fewer when grains tie at the lowest score).
     pub votes: usize,
-    /// Mass-median diameter d50 of the included grains (diameters weighted by r³), m.
+    /// d50 of the included grains, m: their median diameter by count
+    /// ([`crate::dem::grading::median_diameter`], the one d50 of every output).
     pub d50_m: f64,
     /// Voting slab width w, m.
     pub slab_width_m: f64,
@@ -372,32 +373,6 @@ impl BandReport {
     }
 }
 
-/// Mass-median diameter d50, m: diameters sorted, each weighted by r³, the diameter where the
-/// cumulative weight (each grain counted at the middle of its share) reaches one half, linear
-/// between grains. `None` when `radii` is empty or holds no positive finite radius.
-pub fn d50_by_mass(radii: &[f64]) -> Option<f64> {
-    let mut r: Vec<f64> = radii.iter().copied().filter(|r| r.is_finite() && *r > 0.0).collect();
-    r.sort_by(f64::total_cmp);
-    let total: f64 = r.iter().map(|r| r.powi(3)).sum();
-    if r.is_empty() || total <= 0.0 {
-        return None;
-    }
-    let mut below = 0.0;
-    let mut prev: Option<(f64, f64)> = None;
-    for &ri in &r {
-        let m = ri.powi(3);
-        let f = (below + m / 2.0) / total;
-        below += m;
-        if f >= 0.5 {
-            return Some(match prev {
-                Some((fp, rp)) if f > fp => 2.0 * (rp + (ri - rp) * (0.5 - fp) / (f - fp)),
-                _ => 2.0 * ri,
-            });
-        }
-        prev = Some((f, ri));
-    }
-    r.last().map(|r| 2.0 * r)
-}
 
 /// Finds the dominant band plane, its profile, width, localisation and polarisation.
 ///
@@ -421,7 +396,7 @@ pub fn detect_band(input: &BandInput, params: &BandParams) -> Result<BandReport,
         None => (ScoreSource::Rotation, rot_mag.clone()),
     };
     let radii: Vec<f64> = included.iter().map(|&i| input.radii[i]).collect();
-    let d50 = d50_by_mass(&radii).ok_or_else(|| BandError::Input { field: "radii".into(), reason: "no positive radius".into() })?;
+    let d50 = crate::dem::grading::median_diameter(&radii).ok_or_else(|| BandError::Input { field: "radii".into(), reason: "no positive radius".into() })?;
 
     // Votes: the top q by score, ties broken by index; grains at the lowest score never vote,
     // so a set of mostly non-rotating grains does not vote for an arbitrary index range.
@@ -1200,10 +1175,9 @@ mod tests {
     /// Rotation amplitude of the planted band, rad.
     const AMP: f64 = 0.3;
 
-    /// d50 by mass of radii uniform in [a, b]: the mass-weighted CDF ∝ r⁴ − a⁴, so
-    /// r50 = ((a⁴ + b⁴)/2)^¼.
+    /// d50 (median diameter by count) of radii uniform in [a, b]: a + b.
     fn d50_uniform() -> f64 {
-        2.0 * ((R_LO.powi(4) + R_HI.powi(4)) / 2.0).powf(0.25)
+        R_LO + R_HI
     }
 
     /// Isotropic unit vector.
@@ -1302,17 +1276,12 @@ mod tests {
     }
 
     #[test]
-    fn d50_by_mass_matches_the_uniform_radius_law() {
+    fn d50_is_the_median_diameter_of_the_uniform_radius_law() {
         let (_, radii, _) = grains(3, 7000, false);
-        let d50 = d50_by_mass(&radii).unwrap();
-        // Scatter of a weighted median: 0.5 / (f_w(r50) √N_eff) with the mass-weighted density
-        // f_w(r50) = 4 r50³/(b⁴ − a⁴) ≈ 5.9/mm and N_eff = N E[r³]²/E[r⁶] ≈ 3800, i.e. 0.4 %;
-        // 2 % is five of those.
+        let d50 = crate::dem::grading::median_diameter(&radii).unwrap();
+        // Scatter of a sample median: 1/(2 f(r50) √N) with the uniform density f = 1/(b − a),
+        // i.e. (b − a)/(2√7000) = 0.6 % of (b − a), < 0.5 % of a + b; 2 % is four of those.
         assert!((d50 / d50_uniform() - 1.0).abs() < 0.02, "d50 {d50:e} vs {:e}", d50_uniform());
-        // Weights r³, not counts: the plain median diameter (0.48 mm) is far below.
-        assert!(d50 > 0.6 * MM);
-        assert_eq!(d50_by_mass(&[1e-3]), Some(2e-3));
-        assert_eq!(d50_by_mass(&[]), None);
     }
 
     #[test]

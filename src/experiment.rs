@@ -179,6 +179,10 @@ pub struct Experiment {
     csv: Option<CsvStream>,
     last: Measurement,
     d50: f64,
+    /// Which grains were with the specimen at the last recorded row ([`Self::with_specimen`];
+    /// empty before the first): the lateral spread, hence the section, the stress and the
+    /// volumetric strain, follow the specimen, not the fragments a brittle failure ejects.
+    members: Vec<bool>,
     /// The materials before a frictionless confinement.
     saved_materials: Option<Vec<crate::dem::Material>>,
 }
@@ -204,6 +208,7 @@ impl Experiment {
             csv: Some(csv),
             last: Measurement::default(),
             d50,
+            members: vec![],
             saved_materials: None,
         };
         e.enter_stage(sim);
@@ -330,10 +335,11 @@ impl Experiment {
         (0..st.particles.len()).filter(move |&i| st.particles.material[i] == mat)
     }
 
-    /// Lateral spread: mean |x − x̄| (plane strain) or mean radial distance (cylinder), m.
+    /// Lateral spread of the grains with the specimen: mean |x − x̄| (plane strain) or mean
+    /// radial distance (cylinder), m.
     fn spread(&self, st: &SimState) -> f64 {
         let p = &st.particles;
-        let idx: Vec<usize> = self.specimen_grains(st).collect();
+        let idx: Vec<usize> = self.specimen_grains(st).filter(|&i| self.members.get(i).is_none_or(|&m| m)).collect();
         let n = idx.len().max(1) as f64;
         match self.plan.section {
             Section::PlaneStrain { .. } => {
@@ -601,6 +607,7 @@ impl Experiment {
 
     /// Writes one row.
     pub fn record(&mut self, st: &SimState) -> std::io::Result<()> {
+        self.members = self.with_specimen(st);
         let m = self.measure(st);
         self.last = m;
         let stage = self.stage().map_or("done", |s| s.name());

@@ -478,6 +478,23 @@ fn inverse_log_interp(d: &[f64], p: &[f64], f: f64) -> f64 {
     a * ((f - pa) / (pb - pa) * (b / a).ln()).exp()
 }
 
+/// d50 of a set of grains, m: the median diameter by count (of the finite positive radii `radii`,
+/// m; the mean of the two middle ones for an even count). The thesis's d50 is "the mean diameter
+/// of the particle distribution" (§5.3) and its REV sizes d_R/d50 = 2.2 / 3.0 / 3.7 hold ≈ 6 /
+/// 16 / 30 grains, which a count median reproduces; the grading curve's d50 ([`Grading::d50`])
+/// is the sieve's, by mass, and is larger (0.33 vs ~0.28 mm for the shipped Hostun curve).
+/// Every output in d50 (band widths, REV sizes) uses this one. `None` without such a radius.
+pub fn median_diameter(radii: &[f64]) -> Option<f64> {
+    let mut d: Vec<f64> = radii.iter().copied().filter(|r| r.is_finite() && *r > 0.0).map(|r| 2.0 * r).collect();
+    d.sort_by(f64::total_cmp);
+    let n = d.len();
+    match n {
+        0 => None,
+        _ if n % 2 == 1 => Some(d[n / 2]),
+        _ => Some(0.5 * (d[n / 2 - 1] + d[n / 2])),
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

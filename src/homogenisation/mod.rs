@@ -67,11 +67,11 @@ pub enum RevError {
     NoSolid { centre: usize, solid_fraction: f64 },
 }
 
-/// Median grain diameter d50 of a state's grains (membrane nodes excluded), m; NaN without grains.
+/// d50 of a state's grains (membrane nodes excluded), m: their median diameter by count
+/// ([`crate::dem::grading::median_diameter`]); NaN without grains.
 pub fn d50(state: &SimState) -> f64 {
-    let mut d: Vec<f64> = grains(state).into_iter().map(|i| 2.0 * state.particles.radius[i]).collect();
-    d.sort_by(f64::total_cmp);
-    if d.is_empty() { f64::NAN } else { d[d.len() / 2] }
+    let r: Vec<f64> = grains(state).into_iter().map(|i| state.particles.radius[i]).collect();
+    crate::dem::grading::median_diameter(&r).unwrap_or(f64::NAN)
 }
 
 #[cfg(test)]
