@@ -62,6 +62,8 @@ pub enum Stage {
         /// Friction off while confining (the specimen's grains): the packing densifies towards
         /// the frictionless random close packing; friction returns when the stage ends.
         frictionless: bool,
+        /// Largest strain rate of the platen servo, 1/s ([`DEFAULT_SERVO_RATE`]).
+        servo_rate: f64,
     },
     Bond {
         /// Surface gap within which grains are bonded, m.
@@ -89,6 +91,16 @@ impl Stage {
         }
     }
 }
+
+/// Default largest strain rate of the confining servo, 1/s. The servo moves both platens at a
+/// combined strain rate ε̇ = servo_rate · clamp(σ_error/p, −1, 1), so near the target the stress
+/// relaxes with the time constant τ = p/(E ε̇_max) (E the specimen's axial stiffness). A servo
+/// faster than the axial wave's travel time h/√(E/ρ) (~0.8 ms for the full biaxial specimen:
+/// E ≈ 200 MPa at 0.1 MPa, mass-scaled ρ) overshoots: at 2 1/s (τ ≈ 0.25 ms) the platen stress
+/// of the full specimen cycled between 0.02 and 0.18 MPa through the whole confinement and
+/// loading started at 1.8 p. At 0.1 1/s, τ ≈ 5 ms ≈ 6 travel times, and 30 ms of confinement
+/// can move the platens by 0.3 % of the height, ~0.6 MPa of stress.
+pub const DEFAULT_SERVO_RATE: f64 = 0.1;
 
 /// How the specimen is loaded axially.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
@@ -543,14 +555,14 @@ impl Experiment {
                     self.close_stage(sim, reason, figures);
                 }
             }
-            Stage::Confine { pressure, tolerance, max_duration, .. } => {
-                // Servo: the platens close or open at up to 0.1 % of the height per
-                // output interval, in proportion to the relative stress error.
+            Stage::Confine { pressure, tolerance, max_duration, servo_rate, .. } => {
+                // Servo: the platens close or open at up to `servo_rate` (strain rate), in
+                // proportion to the relative stress error ([`DEFAULT_SERVO_RATE`]).
                 let (h, f) = self.height_and_force(&sim.state);
                 let section = self.extent_section(&sim.state);
                 let error = (f / section - pressure) / pressure;
                 if matches!(self.plan.drive, Drive::Platens) {
-                    let v = 1e-3 * h / output_interval * error.clamp(-1.0, 1.0);
+                    let v = 0.5 * servo_rate * h * error.clamp(-1.0, 1.0);
                     self.set_drive(sim, v, -v, &[], &[]);
                 }
                 let since = sim.state.time - self.last_check.map_or(self.stage_start.1, |c| c.0);

@@ -488,6 +488,9 @@ pub enum StageSpec {
         /// Grains frictionless while confining (denser packing); friction returns after.
         #[serde(default)]
         frictionless: bool,
+        /// Largest platen strain rate of the stress servo, 1/s or 1/ms; default 0.05 1/s.
+        #[serde(default)]
+        servo_rate: Option<Positive>,
     },
     Bond {
         gap: NonNegative,
@@ -975,12 +978,13 @@ impl Scene {
                     max_duration: max_duration.0 * t,
                     pressure: pressure.map(|p| p.0 * stress),
                 },
-                StageSpec::Confine { pressure, damping, tolerance, max_duration, frictionless } => Stage::Confine {
+                StageSpec::Confine { pressure, damping, tolerance, max_duration, frictionless, servo_rate } => Stage::Confine {
                     pressure: pressure.0 * stress,
                     damping: damping.0 * rate,
                     tolerance: tolerance.0,
                     max_duration: max_duration.0 * t,
                     frictionless: *frictionless,
+                    servo_rate: servo_rate.map_or(crate::experiment::DEFAULT_SERVO_RATE, |r| r.0 * rate),
                 },
                 StageSpec::Bond { gap, binder, damping_ratio } => Stage::Bond {
                     gap: gap.0 * u.factor(Dim::Length),

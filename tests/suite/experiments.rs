@@ -3,13 +3,15 @@
 //! band of broken bonds that is absent before the peak; homogenised over REVs on that failed
 //! state (HOMOGENISATION.md §7, issue #4), the micromorphic stress difference is larger in the
 //! band than outside at d_R/d50 = 2.5, and ||⟨T_M − T⟩||/||⟨T⟩||, |axl⟨T⟩|/||⟨T⟩|| and ||⟨M̄⟩||
-//! of the band REVs shrink from d_R/d50 = 2.5 to 6 (the same run: no second experiment).
+//! of the band REVs shrink from d_R/d50 = 2.5 to 6 (the same run: no second experiment); an
+//! unbonded biaxial specimen localises after its peak, in its rotations and its frictional
+//! dissipation, and not before.
 
 use std::path::PathBuf;
 
 use bevy::prelude::App;
 use nalgebra::{Matrix3, Vector3};
-use shearlab::band::{BandInput, BandParams, BandReport, detect_band};
+use shearlab::band::{BandInput, BandParams, BandReport, BandSearch, detect_band};
 use shearlab::dem::{SimState, WallShape};
 use shearlab::homogenisation::{RevRow, rev_rows};
 use shearlab::runner::{DemExperiment, DemSimulation, DemStatus, finish_plugins, headless_app};
@@ -210,6 +212,71 @@ fn bonded_cylinder_fails_along_a_band_of_broken_bonds() {
     let path = shearlab::runner::state_file(&out, step0);
     let reference: SimState = serde_json::from_slice(&std::fs::read(&path).unwrap()).unwrap();
     indicators_concentrate_in_the_band_and_shrink(&reference, st, &end, &include);
+}
+
+#[test]
+fn unbonded_biaxial_localises_after_the_peak() {
+    // The reduced unbonded biaxial specimen (1 400 grains, ~17 d50 wide, smooth walls in depth,
+    // membranes at 0.1 MPa) loaded to 6 % axial strain (the thesis reads its band at 5 %,
+    // Fig 5.9). Localisation measure (src/band.rs, as for the bonded cylinder): L = (share of
+    // the 15 % highest-scoring grains inside the best slab 4 d50 wide, about a quarter of the
+    // specimen's width) / (share of all grains inside it); random scores give L ≤ 1.3 over six
+    // random specimens and (L − 1)/σ of 1–3 over thirty seeds, a band is claimed from L ≥ 1.5.
+    // After the peak both the rotations since the start of loading and the frictional
+    // dissipation since then (Fig 5.7) must claim a band; at half the peak strain the
+    // rotations, still small and scattered, must not.
+    let stages = "
+        Relax(damping: 50, energy_ratio: 1e-3, max_duration: 5, pressure: 0.1),
+        Confine(pressure: 0.1, damping: 2.0, tolerance: 2e-3, max_duration: 15, frictionless: true),
+        Confine(pressure: 0.1, damping: 2.0, tolerance: 2e-3, max_duration: 20),
+        Load(strain_rate: 0.0016, until_strain: 0.06),";
+    let scene = scene_with_stages("biaxial_unbonded_small", Some(stages));
+    type Snapshot = (f64, Vec<Vector3<f64>>, Vec<Vector3<f64>>);
+    let mut snapshots: Vec<Snapshot> = vec![];
+    let mut dissipated0: Option<Vec<f64>> = None;
+    let app = run(&scene, "biaxial-unbonded-band", |app| {
+        let exp = &app.world().resource::<DemExperiment>().0;
+        let st = &app.world().resource::<DemSimulation>().0.state;
+        if exp.load_start_step().is_some() {
+            dissipated0.get_or_insert_with(|| st.particles.dissipated.clone());
+            if snapshots.last().is_none_or(|s| exp.last().axial_strain > s.0 + 0.001) {
+                snapshots.push((exp.last().axial_strain, exp.rotation_since_load(st), st.particles.position.clone()));
+            }
+        }
+    });
+    let exp = &app.world().resource::<DemExperiment>().0;
+    let st = &app.world().resource::<DemSimulation>().0.state;
+    let (peak, peak_strain) = exp.peak;
+    let last = exp.last();
+    assert!(peak_strain < 0.5 * last.axial_strain, "peak at strain {peak_strain}, the run ends at {}", last.axial_strain);
+    assert!(last.axial_stress < 0.95 * peak, "no softening: peak {peak:e} Pa, final {:e} Pa", last.axial_stress);
+    let p = &st.particles;
+    let stayed = exp.with_specimen(st);
+    let include: Vec<bool> = (0..p.len()).map(|i| p.motion[i].is_free() && stayed[i]).collect();
+    let rotation = exp.rotation_since_load(st);
+    let d0 = dissipated0.expect("loading started");
+    let dissipation: Vec<f64> = (0..p.len()).map(|i| (p.dissipated[i] - d0[i]) / p.radius[i].powi(3)).collect();
+    let params = BandParams { search: BandSearch::PlaneStrain, ..BandParams::default() };
+    let on = |indicator: Option<&[f64]>| {
+        let input = BandInput { positions: &p.position, rotations: &rotation, radii: &p.radius, include: Some(&include), indicator };
+        detect_band(&input, &params).unwrap()
+    };
+    let by_rotation = on(None);
+    let by_dissipation = on(Some(&dissipation));
+    eprintln!(
+        "unbonded band: rotations L {:.2}, {:.1}°, FWHM {:?} d50; dissipation L {:.2}, {:.1}°",
+        by_rotation.localisation.ratio,
+        by_rotation.inclination_deg,
+        by_rotation.width.as_ref().map(|w| w.fwhm_d50),
+        by_dissipation.localisation.ratio,
+        by_dissipation.inclination_deg
+    );
+    assert!(by_rotation.localisation.localised, "rotations not in a band: {:?}", by_rotation.localisation);
+    assert!(by_dissipation.localisation.localised, "dissipation not in a band: {:?}", by_dissipation.localisation);
+    let before = snapshots.iter().rev().find(|s| s.0 <= 0.5 * peak_strain && s.0 > 0.0).expect("a snapshot before the peak");
+    let input = BandInput { positions: &before.2, rotations: &before.1, radii: &p.radius, include: Some(&include), indicator: None };
+    let r = detect_band(&input, &params).unwrap();
+    assert!(!r.localisation.localised, "a band before the peak (strain {}, peak at {peak_strain}): {:?}", before.0, r.localisation);
 }
 
 /// Mean and standard error of the mean of `v` (n ≥ 2).
