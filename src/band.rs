@@ -373,7 +373,6 @@ impl BandReport {
     }
 }
 
-
 /// Finds the dominant band plane, its profile, width, localisation and polarisation.
 ///
 /// See the module documentation for the method. Errors: input lengths or values unusable
@@ -396,7 +395,8 @@ pub fn detect_band(input: &BandInput, params: &BandParams) -> Result<BandReport,
         None => (ScoreSource::Rotation, rot_mag.clone()),
     };
     let radii: Vec<f64> = included.iter().map(|&i| input.radii[i]).collect();
-    let d50 = crate::dem::grading::median_diameter(&radii).ok_or_else(|| BandError::Input { field: "radii".into(), reason: "no positive radius".into() })?;
+    let d50 = crate::dem::grading::median_diameter(&radii)
+        .ok_or_else(|| BandError::Input { field: "radii".into(), reason: "no positive radius".into() })?;
 
     // Votes: the top q by score, ties broken by index; grains at the lowest score never vote,
     // so a set of mostly non-rotating grains does not vote for an arbitrary index range.

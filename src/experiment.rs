@@ -102,6 +102,13 @@ impl Stage {
 /// can move the platens by 0.3 % of the height, ~0.6 MPa of stress.
 pub const DEFAULT_SERVO_RATE: f64 = 0.1;
 
+/// Axial strain over which a loading stage ramps its drive linearly from rest to the full
+/// strain rate. Started at full speed, the platens' impact on the confined specimen put a
+/// force spike into the first 0.1 ms that exceeded the later peak of the unbonded biaxial
+/// specimen (the "peak" came at 1e-5 strain). Over 0.1 % strain the ramp lasts 1.25 ms at
+/// 0.8 1/s, about one and a half axial wave travel times of the full specimen.
+pub const LOAD_RAMP_STRAIN: f64 = 1e-3;
+
 /// How the specimen is loaded axially.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub enum Drive {
@@ -440,8 +447,7 @@ impl Experiment {
             Drive::Layers { thickness } => self.layers(&sim.state, thickness),
             Drive::Platens => (vec![], vec![]),
         };
-        let v = 0.5 * rate * h0;
-        self.set_drive(sim, -v, v, &top, &bottom);
+        self.set_drive(sim, 0.0, 0.0, &top, &bottom);
         self.load = Some(LoadRef {
             h0,
             spread0: self.spread(&sim.state),
@@ -591,6 +597,14 @@ impl Experiment {
             }
             Stage::Bond { .. } => unreachable!("bond stages close when entered"),
             Stage::Load { until_strain, until_stress_drop, .. } => {
+                if let Some(l) = &self.load {
+                    let ramp = elapsed * l.rate.abs() / LOAD_RAMP_STRAIN;
+                    if ramp <= 1.0 + sim.state.dt * l.rate.abs() / LOAD_RAMP_STRAIN {
+                        let v = 0.5 * l.rate * l.h0 * ramp.min(1.0);
+                        let (top, bottom) = (l.top.clone(), l.bottom.clone());
+                        self.set_drive(sim, -v, v, &top, &bottom);
+                    }
+                }
                 let m = self.measure(&sim.state);
                 let signed = if self.load.as_ref().is_some_and(|l| l.rate < 0.0) { -m.axial_stress } else { m.axial_stress };
                 if signed > self.peak.0 {

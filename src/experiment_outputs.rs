@@ -294,11 +294,8 @@ pub fn band_separation(
     }
     let total: usize = cells.values().map(|c| c.0).sum();
     let broken: usize = cells.values().map(|c| c.1).sum();
-    let bins: Vec<(f64, usize, f64)> = cells
-        .iter()
-        .filter(|(_, c)| c.0 >= min_bonds)
-        .map(|(&k, c)| ((k as f64 + 0.5) * bin_m, c.0, c.1 as f64 / c.0 as f64))
-        .collect();
+    let bins: Vec<(f64, usize, f64)> =
+        cells.iter().filter(|(_, c)| c.0 >= min_bonds).map(|(&k, c)| ((k as f64 + 0.5) * bin_m, c.0, c.1 as f64 / c.0 as f64)).collect();
     if bins.is_empty() {
         return None;
     }
