@@ -283,8 +283,10 @@ fn unbonded_biaxial_localises_after_the_peak() {
     assert!(by_dissipation.localisation.localised, "dissipation not in a band: {:?}", by_dissipation.localisation);
     // Not asserted: the same measure before the peak. This specimen reaches its peak at ~0.05 %
     // strain (σ₁/σ₃ ≈ 2.2 right after the elastic step, then a plateau to ~1.5 %), and its
-    // rotations since loading score L ≈ 1.8 already at the first row (measured, printed below):
-    // rattlers near the platens dominate the top 15 % before any band exists. The contrast
+    // rotations since loading score L ≈ 1.8 already at the first row (printed below), 1.74 with
+    // the grains of fewer than 4 contacts left out. Confined at 1 MPa it hardens to a peak at
+    // ~2 %, yet its rotations score L 1.7–2.3 in inclined slabs (43–58°) from 0.1 % on: the
+    // rotations concentrate in strips during hardening, before the stress peak. The contrast
     // before/after the peak is asserted on the bonded cylinder, whose broken bonds are zero
     // before it.
     for s in snapshots.iter().step_by(10) {
