@@ -601,8 +601,7 @@ impl Experiment {
                     let ramp = elapsed * l.rate.abs() / LOAD_RAMP_STRAIN;
                     if ramp <= 1.0 + sim.state.dt * l.rate.abs() / LOAD_RAMP_STRAIN {
                         let v = 0.5 * l.rate * l.h0 * ramp.min(1.0);
-                        let (top, bottom) = (l.top.clone(), l.bottom.clone());
-                        self.set_drive(sim, -v, v, &top, &bottom);
+                        self.set_drive(sim, -v, v, &l.top, &l.bottom);
                     }
                 }
                 let m = self.measure(&sim.state);
@@ -734,7 +733,7 @@ pub const SPECIMEN_MIN_SHARE: f64 = 0.1;
 /// The grains are the particles with `grains[i]` (positions in m, radii in m; a missing flag, a
 /// non-finite position or a radius that is not positive counts as no grain). Two grains are
 /// neighbours when their surfaces are less than [`SPECIMEN_GAP_D50`] d50 apart (d50 the median
-/// diameter of the grains, by count, as [`crate::homogenisation::d50`]); the clusters are the
+/// diameter of the grains by count, [`crate::dem::grading::median_diameter`]); the clusters are the
 /// connected sets of neighbours. A grain stayed with the specimen if its cluster holds at least
 /// [`SPECIMEN_MIN_SHARE`] of the grains, or is the largest (every cluster of the largest size).
 ///
@@ -763,10 +762,8 @@ pub fn stayed_with_specimen(positions: &[Vector3<f64>], radii: &[f64], grains: &
     }
     let x: Vec<Vector3<f64>> = ids.iter().map(|&i| positions[i]).collect();
     let r: Vec<f64> = ids.iter().map(|&i| radii[i]).collect();
-    let mut d: Vec<f64> = r.iter().map(|r| 2.0 * r).collect();
-    d.sort_by(f64::total_cmp);
-    let gap = SPECIMEN_GAP_D50 * d[d.len() / 2];
-    let r_max = d[d.len() - 1] / 2.0;
+    let gap = SPECIMEN_GAP_D50 * crate::dem::grading::median_diameter(&r).expect("positive radii");
+    let r_max = r.iter().copied().fold(0.0, f64::max);
     let mut grid = CellGrid::default();
     grid.rebuild(&x, 2.0 * r_max + gap);
     // Union–find with the smaller index as root: the partition, hence the result, does not

@@ -488,7 +488,8 @@ pub enum StageSpec {
         /// Grains frictionless while confining (denser packing); friction returns after.
         #[serde(default)]
         frictionless: bool,
-        /// Largest platen strain rate of the stress servo, 1/s or 1/ms; default 0.05 1/s.
+        /// Largest platen strain rate of the stress servo, 1/s or 1/ms; default
+        /// [`crate::experiment::DEFAULT_SERVO_RATE`] (0.1 1/s).
         #[serde(default)]
         servo_rate: Option<Positive>,
     },
@@ -804,25 +805,24 @@ impl Scene {
             }
         }
         if let Some(sp) = &f.specimen {
-            self.material_index(&sp.material, "material", occurrence, "specimen.material".into())?;
-            self.material_index(&sp.wall_material, "wall_material", 0, "specimen.wall_material".into())?;
-            if let Some(side) = &sp.side_wall_material {
-                self.material_index(side, "side_wall_material", 0, "specimen.side_wall_material".into())?;
-            }
+            let grain = self.material_index(&sp.material, "material", occurrence, "specimen.material".into())?;
+            let wall = self.material_index(&sp.wall_material, "wall_material", 0, "specimen.wall_material".into())?;
             // The grains touch the membrane nodes and the walls from the first step: a pair of
             // materials without a common law is a scene error, not a failure at step 0.
-            let materials = self.materials();
-            let find = |name: &str| f.materials.iter().position(|m| m.name == name).expect("checked");
-            let grain = &materials[find(&sp.material)];
-            let mut partners = vec![("wall_material", "wall_material", &sp.wall_material)];
+            let mut partners = vec![("wall_material", "wall_material", &sp.wall_material, wall)];
             if let Some(side) = &sp.side_wall_material {
-                partners.push(("side_wall_material", "side_wall_material", side));
+                let k = self.material_index(side, "side_wall_material", 0, "specimen.side_wall_material".into())?;
+                partners.push(("side_wall_material", "side_wall_material", side, k));
             }
             if let Some(m) = &sp.membrane {
-                partners.push(("membrane", "membrane.material", &m.material));
+                // An unknown membrane material is reported further down, with its own message.
+                if let Some(k) = f.materials.iter().position(|x| x.name == m.material) {
+                    partners.push(("membrane", "membrane.material", &m.material, k as u16));
+                }
             }
-            for (key, field, name) in partners {
-                if let Err(e) = crate::dem::material::mix(grain, &materials[find(name)]) {
+            let materials = self.materials();
+            for (key, field, name, k) in partners {
+                if let Err(e) = crate::dem::material::mix(&materials[grain as usize], &materials[k as usize]) {
                     return Err(self.error_at(
                         key,
                         0,
