@@ -104,6 +104,8 @@ pub fn run(n: usize, steps: u64, threads: &[usize]) -> Result<Vec<BenchRow>, Sim
                     kick_drift_seconds: s.kick_drift_seconds - before.kick_drift_seconds,
                     neighbour_seconds: s.neighbour_seconds - before.neighbour_seconds,
                     force_seconds: s.force_seconds - before.force_seconds,
+                    dashpot_seconds: s.dashpot_seconds - before.dashpot_seconds,
+                    dashpot_sweeps: s.dashpot_sweeps - before.dashpot_sweeps,
                 }
             },
         });

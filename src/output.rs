@@ -115,6 +115,8 @@ pub struct RunSummary {
     pub contacts: usize,
     pub wall_contacts: usize,
     pub neighbour_rebuilds: u64,
+    /// Mean Gauss–Seidel sweeps per step of the implicit dashpot stage (0: explicit dashpots).
+    pub dashpot_sweeps_per_step: f64,
     /// "completed" or "failed".
     pub status: String,
     pub error: Option<String>,
@@ -308,6 +310,7 @@ impl RunOutputs {
             contacts,
             wall_contacts,
             neighbour_rebuilds: sim.stats().rebuilds,
+            dashpot_sweeps_per_step: if st.step > 0 { sim.stats().dashpot_sweeps as f64 / st.step as f64 } else { 0.0 },
             status: if error.is_some() { "failed".into() } else { "completed".into() },
             error,
             outputs,

@@ -539,6 +539,11 @@ pub struct SceneFile {
     /// diverging run.
     #[serde(default)]
     pub allow_above_critical: bool,
+    /// How the normal dashpots are integrated: `Explicit` (default, second order, stable below
+    /// (2/ω)(√(1+ζ²) − ζ)) or `Implicit` (backward-Euler impulses after the kick, any D_n;
+    /// MODEL.md §8). See [`crate::dem::sim::DashpotScheme`].
+    #[serde(default)]
+    pub normal_dashpot: crate::dem::sim::DashpotScheme,
     /// Simulated duration, s or ms.
     pub duration: Positive,
     /// Interval between output rows, s or ms.
@@ -1024,6 +1029,7 @@ impl Scene {
         let mut st = SimState::new(materials.clone(), 1.0, 0.0, f.seed);
         st.gravity = vec3(f.gravity, u.factor(Dim::Acceleration));
         st.allow_above_critical = f.allow_above_critical;
+        st.normal_dashpot = f.normal_dashpot;
         let find = |name: &str| f.materials.iter().position(|m| m.name == name).expect("checked") as u16;
         for p in &f.particles {
             let mat = find(&p.material);

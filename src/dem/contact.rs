@@ -26,6 +26,17 @@ pub struct ContactState {
     pub tangential_force: Vector3<f64>,
     /// Rolling moment on the first body, N·m.
     pub rolling_moment: Vector3<f64>,
+    /// Unit normal from the first body towards the partner in the last step (implicit
+    /// dashpots, [`crate::dem::sim::DashpotScheme::Implicit`]).
+    #[serde(default)]
+    pub normal: Vector3<f64>,
+    /// Normal dashpot coefficient D_n of the last step, N·s/m (implicit dashpots).
+    #[serde(default)]
+    pub damping_coefficient: f64,
+    /// The implicit dashpot's share of `normal_force` in the last step, N (≥ −elastic part:
+    /// the sum never pulls). 0 under explicit dashpots, whose share is inside `normal_force`.
+    #[serde(default)]
+    pub damper_force: f64,
 }
 
 impl ContactState {
@@ -93,12 +104,21 @@ pub struct ContactResponse {
 
 /// Applies the normal, tangential and rolling laws to one touching contact and advances its
 /// history by `dt` (s; 0 evaluates without advancing).
+///
+/// With `implicit_dashpot` the normal force returned is the elastic part only: the dashpot
+/// D_n δ̇ is applied after the kick as an impulse solved with the end-of-step velocities
+/// (`Simulation`'s implicit dashpot stage). The Coulomb limit μ f_n and the rolling cap then see
+/// the elastic part plus the dashpot force of the previous step (one step late).
 #[inline(always)]
-pub fn evaluate(p: &PairParams, k: &ContactKinematics, st: &mut ContactState, dt: f64) -> ContactResponse {
+pub fn evaluate(p: &PairParams, k: &ContactKinematics, st: &mut ContactState, dt: f64, implicit_dashpot: bool) -> ContactResponse {
     let n = k.n;
     // δ̇ = (v_i − v_j)·n: the rotational terms of v_c are perpendicular to n.
     let vn_end = k.v_c_end.dot(&n);
-    let normal = laws::normal_force(&p.normal, k.delta, vn_end, k.r_star, k.m_star);
+    let mut normal = laws::normal_force(&p.normal, k.delta, if implicit_dashpot { 0.0 } else { vn_end }, k.r_star, k.m_star);
+    let elastic_force = normal.force;
+    if implicit_dashpot {
+        normal.force = (normal.elastic + st.damper_force).max(0.0);
+    }
     let v_t = k.v_c - n * k.v_c.dot(&n);
     let v_t_end = k.v_c_end - n * vn_end;
     let k_t = match p.tangential {
@@ -143,6 +163,11 @@ pub fn evaluate(p: &PairParams, k: &ContactKinematics, st: &mut ContactState, dt
     }
     st.touching = true;
     st.sliding = tan.sliding;
+    if implicit_dashpot {
+        st.normal = n;
+        st.damping_coefficient = normal.damping;
+        normal.force = elastic_force;
+    }
     st.normal_force = normal.force;
     st.tangential_force = tan.force;
     st.rolling_moment = moment;

@@ -144,7 +144,38 @@ pub struct SimState {
     /// (strongly damped relaxation during specimen preparation; 0 while loading).
     #[serde(default)]
     pub background_damping: f64,
+    /// How the normal dashpots D_n δ̇ are integrated.
+    #[serde(default)]
+    pub normal_dashpot: DashpotScheme,
 }
+
+/// How the normal dashpots D_n δ̇ of (4.15), (4.16) are integrated (MODEL.md §8).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+pub enum DashpotScheme {
+    /// In the force pass with the end-of-step velocities predicted from the last forces:
+    /// second order, but stable only for Δt < (2/ω)(√(1+ζ²) − ζ), which Table 5.1's
+    /// D_n = 100 N·s/m (ζ ≈ 4 on the smallest linear-law pairs, ζ → ∞ at the first touch of a
+    /// Hertz pair, whose stiffness starts at 0) makes 8× to 100× smaller than the spring limit.
+    #[default]
+    Explicit,
+    /// After the closing kick, as impulses P_c = Δt D_n δ̇_c(t + Δt) solved with the end-of-step
+    /// velocities (backward Euler over the step, projected SOR, P_c ≥ −Δt f_elastic so a
+    /// contact never pulls). Backward Euler on a dashpot network only removes kinetic energy,
+    /// whatever D_n Δt/m: the step is limited by the springs alone. First order in Δt for the
+    /// dashpot (the split from the spring); see the `dashpots` tests.
+    Implicit,
+}
+
+/// Sweeps of the implicit dashpot stage stop when no impulse changes by more than this
+/// fraction of the largest one (or after [`IMPLICIT_DASHPOT_MAX_SWEEPS`]). On the reduced
+/// biaxial specimen with D_n = 100 N·s/m (first 2 ms, relaxation): 21 sweeps per step at
+/// 1e-6, 12 at 1e-4 (ω = 1.5), and the damping energy of the two runs agreed to 2e-5.
+pub const IMPLICIT_DASHPOT_TOLERANCE: f64 = 1e-4;
+/// Over-relaxation factor ω of the sweeps (projected SOR; converges for 0 < ω < 2). Measured
+/// there at 1e-4: 14 sweeps per step at ω = 1, 12 at 1.5, 29 at 1.8.
+pub const IMPLICIT_DASHPOT_RELAXATION: f64 = 1.5;
+/// At most this many sweeps per step (a safeguard; the tolerance ends the sweeps first).
+pub const IMPLICIT_DASHPOT_MAX_SWEEPS: u32 = 100;
 
 /// Relative motion of one grain pair, integrated while the pair touches: what Fig 4.5 plots
 /// on its abscissae (the springs themselves saturate at the sliding and rolling limits).
@@ -186,6 +217,7 @@ impl SimState {
             bonds: BondSet::default(),
             membranes: vec![],
             background_damping: 0.0,
+            normal_dashpot: DashpotScheme::Explicit,
         }
     }
 
@@ -307,6 +339,10 @@ pub struct StepStats {
     pub neighbour_seconds: f64,
     /// Both force passes (pairs and walls) and the closing kick.
     pub force_seconds: f64,
+    /// The implicit dashpot stage.
+    pub dashpot_seconds: f64,
+    /// Gauss–Seidel sweeps of the implicit dashpot stage, summed over the steps.
+    pub dashpot_sweeps: u64,
 }
 
 /// Scratch data of a running simulation: rebuilt from the state, never saved.
@@ -339,6 +375,8 @@ struct Workspace {
     extra_f: Vec<Vector3<f64>>,
     extra_t: Vec<Vector3<f64>>,
     bond_out: Vec<(BondLoad, Option<super::laws::bond::BreakMode>)>,
+    /// Rows of the implicit dashpot stage (reused allocation).
+    dashpot_rows: Vec<DashpotRow>,
     stats: StepStats,
 }
 
@@ -360,6 +398,8 @@ struct View<'a> {
     r: &'a [f64],
     m: &'a [f64],
     mat: &'a [u16],
+    /// Normal dashpots left to the implicit stage ([`DashpotScheme::Implicit`]).
+    implicit: bool,
 }
 
 /// One grain pair: geometry, the laws, and what each side receives. `None` if apart.
@@ -396,7 +436,7 @@ fn eval_pair(view: View, table: &PairTable, c: &mut PairContact, dt: f64) -> Opt
         omega_rel_end: view.w_end[i] - view.w_end[j],
     };
     let p = table.get(view.mat[i], view.mat[j]);
-    let resp = evaluate(p, &k, &mut c.state, dt);
+    let resp = evaluate(p, &k, &mut c.state, dt, view.implicit);
     let arm = n.cross(&resp.tangential);
     let out = PairOut { force_i: resp.force, torque_i: arm * bi + resp.moment, torque_j: arm * bj - resp.moment, friction: resp.friction };
     Some((out, ContactSums { elastic: resp.energy, friction: resp.friction, damping: resp.damping }))
@@ -434,7 +474,7 @@ fn eval_wall(
         omega_rel: view.w[a],
         omega_rel_end: view.w_end[a],
     };
-    let resp = evaluate(table.get(view.mat[a], wall.material), &kin, &mut c.state, dt);
+    let resp = evaluate(table.get(view.mat[a], wall.material), &kin, &mut c.state, dt, view.implicit);
     let out = JOut { force: resp.force, torque: n.cross(&resp.tangential) * b + resp.moment, friction: resp.friction };
     Some((out, ContactSums { elastic: resp.energy, friction: resp.friction, damping: resp.damping }))
 }
@@ -505,6 +545,154 @@ fn kick_drift_chunk(
     (max_d2.sqrt(), max_growth)
 }
 
+/// One touching contact in the implicit dashpot stage.
+#[derive(Debug, Clone, Copy)]
+struct DashpotRow {
+    i: u32,
+    /// The partner grain, or [`WALL_PARTNER`] for a wall moving at `wall_velocity`.
+    j: u32,
+    /// Index of the contact in `pairs` (grain partner) or `wall_contacts` (wall).
+    contact: u32,
+    /// Unit normal from i towards the partner.
+    n: Vector3<f64>,
+    wall_velocity: Vector3<f64>,
+    /// 1/m_i and 1/m_j, 1/kg (0 for prescribed motion and walls).
+    inv_i: f64,
+    inv_j: f64,
+    /// Δt D_n, kg.
+    h_damping: f64,
+    /// 1/(1 + Δt D_n (1/m_i + 1/m_j)).
+    gain: f64,
+    /// −Δt f_elastic, N·s: the smallest impulse that leaves the contact pushing.
+    floor: f64,
+    /// The dashpot impulse P so far, N·s (positive: repulsive).
+    impulse: f64,
+    /// The last step's impulse, N·s: the first guess (warm start).
+    warm: f64,
+}
+
+const WALL_PARTNER: u32 = u32::MAX;
+
+/// What the implicit dashpot stage did to the energy account, J.
+struct DashpotStage {
+    /// Change of kinetic energy of the free grains (≤ 0 when only grains touch).
+    kinetic_change: f64,
+    /// Work of the walls and prescribed motions on the grains through the dashpots.
+    external_work: f64,
+    sweeps: u32,
+}
+
+/// The implicit normal dashpots ([`DashpotScheme::Implicit`]): after the closing kick, finds the
+/// impulses P_c = Δt D_n δ̇_c with δ̇_c = n·(v_i − v_j) taken *after* all impulses (backward
+/// Euler over the step), subject to P_c ≥ −Δt f_elastic (the no-pull clamp of MODEL.md §3, now
+/// a constraint of the solve). The solve is projected SOR over the contacts in list order
+/// (serial: the result does not depend on the thread count), started from the last step's
+/// impulses. The exact update of one contact,
+///   P_c ← max(floor, Δt D_n (δ̇_c + P_c (1/m_i + 1/m_j)) / (1 + Δt D_n (1/m_i + 1/m_j))),
+/// is the backward-Euler step of that pair alone. The solution of the whole system is
+/// v⁺ = (M + Δt C)⁻¹ M v with C ⪰ 0, a contraction in kinetic energy for any D_n Δt/m*, so the
+/// time step is left to the springs. The impulses go into the velocities, the stored normal
+/// forces (f_n = f_elastic + P/Δt, read by the homogenisation), the wall reactions and the
+/// forces of prescribed grains (what a loading layer or a clamped membrane row measures); the
+/// energy they remove is counted as damping, exactly (kinetic energy change plus the work of
+/// walls and drives, update by update).
+fn implicit_dashpot_stage(st: &mut SimState, rows: &mut Vec<DashpotRow>, dt: f64) -> DashpotStage {
+    let p = &mut st.particles;
+    let inv = |k: usize| if p.motion[k].velocity.is_some() { 0.0 } else { 1.0 / p.mass[k] };
+    rows.clear();
+    let mut add = |i: u32, j: u32, contact: u32, s: &ContactState, wall_velocity: Vector3<f64>, inv_i: f64, inv_j: f64| {
+        if s.touching && s.damping_coefficient > 0.0 {
+            let h_damping = dt * s.damping_coefficient;
+            rows.push(DashpotRow {
+                i,
+                j,
+                contact,
+                n: s.normal,
+                wall_velocity,
+                inv_i,
+                inv_j,
+                h_damping,
+                gain: 1.0 / (1.0 + h_damping * (inv_i + inv_j)),
+                floor: -dt * s.normal_force,
+                impulse: 0.0,
+                warm: dt * s.damper_force,
+            });
+        }
+    };
+    for (k, c) in st.pairs.iter().enumerate() {
+        add(c.i, c.j, k as u32, &c.state, Vector3::zeros(), inv(c.i as usize), inv(c.j as usize));
+    }
+    for (k, c) in st.wall_contacts.iter().enumerate() {
+        add(c.grain, WALL_PARTNER, k as u32, &c.state, st.walls[c.wall as usize].velocity, inv(c.grain as usize), 0.0);
+    }
+    let v = &mut p.velocity;
+    let (mut kinetic_change, mut external_work) = (0.0, 0.0);
+    // Moves contact r's impulse to `target`; returns the change.
+    let mut set = |r: &mut DashpotRow, target: f64, v: &mut [Vector3<f64>]| -> f64 {
+        let dp = target - r.impulse;
+        if dp == 0.0 {
+            return 0.0;
+        }
+        let (i, j) = (r.i as usize, r.j as usize);
+        let ni = r.n.dot(&v[i]);
+        let nj = r.n.dot(&if r.j == WALL_PARTNER { r.wall_velocity } else { v[j] });
+        r.impulse = target;
+        // i receives −dP n, the partner +dP n. A prescribed body keeps its velocity: its drive
+        // supplies the opposite impulse and does the work.
+        if r.inv_i > 0.0 {
+            v[i] -= r.n * (dp * r.inv_i);
+            kinetic_change += dp * (0.5 * dp * r.inv_i - ni);
+        } else {
+            external_work += dp * ni;
+        }
+        if r.inv_j > 0.0 {
+            v[j] += r.n * (dp * r.inv_j);
+            kinetic_change += dp * (0.5 * dp * r.inv_j + nj);
+        } else {
+            external_work -= dp * nj;
+        }
+        dp
+    };
+    // Warm start: the last step's impulses (the dashpot forces change little from step to step).
+    for r in rows.iter_mut() {
+        let warm = r.warm.max(r.floor);
+        set(r, warm, v);
+    }
+    let mut sweeps = 0;
+    while sweeps < IMPLICIT_DASHPOT_MAX_SWEEPS {
+        sweeps += 1;
+        let (mut largest, mut largest_change) = (0.0f64, 0.0f64);
+        for r in rows.iter_mut() {
+            let vj = if r.j == WALL_PARTNER { r.wall_velocity } else { v[r.j as usize] };
+            let free_rate = r.n.dot(&(v[r.i as usize] - vj)) + r.impulse * (r.inv_i + r.inv_j);
+            let exact = r.h_damping * free_rate * r.gain;
+            let target = (r.impulse + IMPLICIT_DASHPOT_RELAXATION * (exact - r.impulse)).max(r.floor);
+            let dp = set(r, target, v);
+            largest = largest.max(target.abs());
+            largest_change = largest_change.max(dp.abs());
+        }
+        if largest_change <= IMPLICIT_DASHPOT_TOLERANCE * largest {
+            break;
+        }
+    }
+    for r in rows.iter() {
+        let f = r.impulse / dt;
+        let (i, j) = (r.i as usize, r.j as usize);
+        let s = if r.j == WALL_PARTNER { &mut st.wall_contacts[r.contact as usize].state } else { &mut st.pairs[r.contact as usize].state };
+        s.damper_force = f;
+        s.normal_force = (s.normal_force + f).max(0.0);
+        if r.inv_i == 0.0 {
+            p.force[i] -= r.n * f;
+        }
+        if r.j == WALL_PARTNER {
+            st.walls[st.wall_contacts[r.contact as usize].wall as usize].force += r.n * f;
+        } else if r.inv_j == 0.0 {
+            p.force[j] += r.n * f;
+        }
+    }
+    DashpotStage { kinetic_change, external_work, sweeps }
+}
+
 /// A running simulation: the state and the workspace that steps it.
 pub struct Simulation {
     /// The saved state. Change particle radii or positions through it only between steps,
@@ -565,6 +753,7 @@ impl Simulation {
                 extra_f: vec![],
                 extra_t: vec![],
                 bond_out: vec![],
+                dashpot_rows: vec![],
                 stats: StepStats::default(),
             },
         };
@@ -846,6 +1035,7 @@ impl Simulation {
                 r: radius,
                 m: mass,
                 mat: material,
+                implicit: st.normal_dashpot == DashpotScheme::Implicit,
             };
             let (table, walls, colliders) = (&ws.table, &st.walls, &ws.colliders);
             let pairs = DisjointSlices::new(&mut st.pairs);
@@ -1019,6 +1209,15 @@ impl Simulation {
             st.walls[c.wall as usize].force -= o.force;
         }
         ws.stats.force_seconds += t_pairs.elapsed().as_secs_f64();
+        if kick && st.normal_dashpot == DashpotScheme::Implicit && dt > 0.0 {
+            let t_dashpot = Instant::now();
+            let stage = implicit_dashpot_stage(st, &mut ws.dashpot_rows, dt);
+            totals[0] += stage.kinetic_change;
+            totals[1] += stage.external_work / dt;
+            st.energy.damping += stage.external_work - stage.kinetic_change;
+            ws.stats.dashpot_sweeps += stage.sweeps as u64;
+            ws.stats.dashpot_seconds += t_dashpot.elapsed().as_secs_f64();
+        }
         let e = &mut st.energy;
         e.elastic = sums.elastic + extra.elastic;
         e.friction += sums.friction;

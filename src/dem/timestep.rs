@@ -10,14 +10,15 @@
 //! - rolling springs K_ϕ = k (c_s r_ij)²/4: ω² = 2K_ϕ/Θ between equal grains, K_ϕ/Θ on a wall;
 //! - each oscillator's limit is (2/ω)(√(1+ζ²) − ζ) with its damping ratio ζ: an explicit step of
 //!   a damped spring is unstable earlier than an undamped one (ζ ≈ 4 for the thesis's smallest
-//!   grains makes it ~8× smaller).
+//!   grains makes it ~8× smaller). Under [`DashpotScheme::Implicit`] the normal dashpots are
+//!   solved after the kick and leave the normal spring's limit at its undamped 2/ω.
 
 use serde::Serialize;
 
 use super::bonds::{damping_coefficients, highest_mode};
 use super::laws::normal::tangent_stiffness;
 use super::material::{HertzDampingParams, LinearDampingParams, PairNormal, PairTable, PairTangential};
-use super::sim::SimState;
+use super::sim::{DashpotScheme, SimState};
 
 /// One stability limit and where it comes from.
 #[derive(Debug, Clone, Serialize, PartialEq)]
@@ -122,13 +123,19 @@ pub fn critical_time_step(state: &SimState, table: &PairTable) -> CriticalStep {
                     (k, d)
                 }
             };
+            // Implicit dashpots take nothing from the explicit step: only the spring limits it.
+            let d = if state.normal_dashpot == DashpotScheme::Implicit { 0.0 } else { d };
             if k > 0.0 {
                 let omega = (k / m_star).sqrt();
                 let zeta = d / (2.0 * (m_star * k).sqrt());
-                out.springs
-                    .push(StepLimit {
-                        dt: damped_limit(omega, zeta), mode: format!("normal spring {what} ({}, ζ = {zeta:.3})", mat.name)
-                    });
+                out.springs.push(StepLimit {
+                    dt: damped_limit(omega, zeta),
+                    mode: if state.normal_dashpot == DashpotScheme::Implicit {
+                        format!("normal spring {what} ({}, implicit dashpot)", mat.name)
+                    } else {
+                        format!("normal spring {what} ({}, ζ = {zeta:.3})", mat.name)
+                    },
+                });
             }
             if let PairTangential::Constant(kt) = pp.tangential
                 && kt > 0.0

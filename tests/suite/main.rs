@@ -7,6 +7,7 @@
 mod bonds;
 mod common;
 mod contact_laws;
+mod dashpots;
 mod experiments;
 mod hertz;
 mod homogenise;

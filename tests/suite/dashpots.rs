@@ -1,0 +1,151 @@
+//! Implicit normal dashpots (MODEL.md §8, `DashpotScheme::Implicit`): where the explicit
+//! damped step fails, the implicit one does not, and where both run they agree with LIN-1.
+
+use nalgebra::Vector3;
+use shearlab::dem::material::NormalDamping;
+use shearlab::dem::sim::{DashpotScheme, SimError};
+use shearlab::dem::{SimState, Simulation};
+
+use crate::common::*;
+
+/// LIN-1 pair (glass, r = 0.01 m, K_n^lin = 1e8 N/m, m* = 5.86431e-3 kg, ω₀ = 130 585 1/s),
+/// 20 m/s head-on, damping ratio ζ, `steps` steps per undamped half period π/ω₀.
+fn lin1_state(zeta: f64, steps: f64, scheme: DashpotScheme) -> SimState {
+    let mut m = linear_material("glass", 1e8, 2800.0);
+    m.normal_damping = NormalDamping::Coefficient(2.0 * zeta * (0.00586431f64 * 1e8).sqrt());
+    let dt = std::f64::consts::PI / 130585.0 / steps;
+    // First touch at mid-step, as in `restitution` (removes the first-order phase error of the
+    // force jump D_n v at first touch from the comparison).
+    let mut st = pair_state(vec![m], 0.01, 0.01, 20.0 * 10.5 * dt, Vector3::new(10.0, 0.0, 0.0), Vector3::new(-10.0, 0.0, 0.0), dt);
+    st.normal_dashpot = scheme;
+    st
+}
+
+/// Restitution of the LIN-1 impact: steps until the pair has separated by 1e-4 m.
+fn restitution(st: SimState) -> Result<f64, SimError> {
+    let mut sim = Simulation::new(st, 1)?;
+    let steps = (3.0 * std::f64::consts::PI / 130585.0 / sim.state.dt) as usize + 200;
+    for _ in 0..50 * steps {
+        sim.step()?;
+        if pair_overlap(&sim) < -1e-4 {
+            break;
+        }
+    }
+    let v = sim.state.particles.velocity[1].x - sim.state.particles.velocity[0].x;
+    Ok(v / 20.0)
+}
+
+#[test]
+fn implicit_dashpot_converges_to_lin1_at_first_order() {
+    // Force-end restitution of LIN-1 (the stage's clamp P ≥ −Δt f_elastic is the no-pull
+    // rule). Splitting the dashpot from the spring costs O(Δt): the error must halve with the
+    // step (observed order within 0.8–1.25 of 1) and stay below ζ ω₀ Δt, the size of the split's
+    // leading term (measured: 0.29 ζ ω₀ Δt for both ζ).
+    for (zeta, e_ref) in [(0.2, 0.57174), (0.5, 0.29844)] {
+        let err: Vec<f64> =
+            [100.0, 200.0, 400.0].iter().map(|&n| restitution(lin1_state(zeta, n, DashpotScheme::Implicit)).unwrap() - e_ref).collect();
+        eprintln!("ζ = {zeta}: e − e_ref at 100/200/400 steps: {err:?}");
+        for w in err.windows(2) {
+            let order = (w[0] / w[1]).log2();
+            assert!((0.8..1.25).contains(&order), "ζ = {zeta}: observed order {order:.3} (errors {err:?})");
+        }
+        for (e, n) in err.iter().zip([100.0, 200.0, 400.0]) {
+            let bound = zeta * std::f64::consts::PI / n;
+            assert!(e.abs() < bound, "ζ = {zeta}, {n} steps: e error {e} above ζω₀Δt = {bound}");
+        }
+    }
+}
+
+/// A free glass grain (r = 0.01 m, linear law k = 1e8 N/m) resting under g = 1000 m/s² on a
+/// fixed one, released at 1.5 × its equilibrium overlap δ_eq = mg/k, damping ratio ζ against
+/// m (the fixed partner is a wall for the dashpot), step `dt_factor` × the undamped limit 2√(m/k).
+fn resting_grain(zeta: f64, dt_factor: f64, scheme: DashpotScheme) -> (SimState, f64) {
+    let (k, r, g) = (1e8, 0.01, 1000.0);
+    let m = 2800.0 * 4.0 / 3.0 * std::f64::consts::PI * r * r * r;
+    let mut glass = linear_material("glass", k, 2800.0);
+    glass.normal_damping = NormalDamping::Coefficient(2.0 * zeta * (m * k).sqrt());
+    let delta_eq = m * g / k;
+    let mut st = SimState::new(vec![glass], dt_factor * 2.0 * (m / k).sqrt(), 1e-4, 1);
+    st.gravity = Vector3::new(0.0, 0.0, -g);
+    st.normal_dashpot = scheme;
+    let a = st.particles.push(Vector3::zeros(), r, 2800.0, 0);
+    st.particles.motion[a] = FIXED;
+    st.particles.push(Vector3::new(0.0, 0.0, 2.0 * r - 1.5 * delta_eq), r, 2800.0, 0);
+    (st, delta_eq)
+}
+
+#[test]
+fn over_damped_pair_steps_implicitly_where_the_explicit_step_fails() {
+    // ζ = 4 (Table 5.1's D_n on the smallest grains) at half the undamped limit: 4× the damped
+    // explicit limit (√17 − 4 = 0.123 of the undamped one).
+    let (explicit, _) = resting_grain(4.0, 0.5, DashpotScheme::Explicit);
+    assert!(matches!(Simulation::new(explicit.clone(), 1), Err(SimError::TimeStepAboveCritical { .. })), "explicit set-up must refuse");
+    let mut forced = explicit;
+    forced.allow_above_critical = true;
+    let mut sim = Simulation::new(forced, 1).unwrap();
+    let err = sim.run_steps(5000).expect_err("the explicit damped step must diverge");
+    eprintln!("explicit: {err}");
+    assert!(matches!(err, SimError::EnergyGrowth { .. } | SimError::NonFinite { .. }), "{err}");
+    // Implicit: accepted, and the grain creeps to rest at δ_eq (over-damped: no overshoot).
+    let (st, delta_eq) = resting_grain(4.0, 0.5, DashpotScheme::Implicit);
+    let mut sim = Simulation::new(st, 1).unwrap();
+    let (mut lowest, mut last) = (f64::INFINITY, 0.0);
+    for _ in 0..5000 {
+        sim.step().unwrap();
+        last = pair_overlap(&sim);
+        lowest = lowest.min(last);
+    }
+    eprintln!("implicit: overlap {} δ_eq after 5000 steps, lowest {} δ_eq", last / delta_eq, lowest / delta_eq);
+    // The slow over-damped mode decays as exp(−ω(ζ − √(ζ²−1)) t) = exp(−0.127 ω t): after
+    // 5000 steps of 1/ω it is gone to round-off.
+    assert!((last / delta_eq - 1.0).abs() < 1e-9, "overlap {} δ_eq at rest", last / delta_eq);
+    // The exact over-damped motion never crosses δ_eq. The split's O(Δt) error may, a little:
+    // at most 5 % of the 0.5 δ_eq release offset, the first overshoot of an under-damped
+    // ζ = 0.69 (exp(−πζ/√(1−ζ²)) = 0.05), so the grain still behaves over-damped.
+    assert!(lowest > (1.0 - 0.05 * 0.5) * delta_eq, "over-damped grain overshot to {} δ_eq", lowest / delta_eq);
+}
+
+#[test]
+fn implicit_dashpots_conserve_momentum_and_ignore_the_thread_count() {
+    // 1 500 grains of the benchmark packing, walls removed, stirred, with a dashpot so heavy
+    // (D_n = 0.1 N·s/m, ζ ≈ 14 on the lightest pair at the packing's overlaps) that the
+    // explicit step at this Δt would be unstable. The stage's impulses are equal and opposite: total momentum is kept to
+    // round-off (1e-12 of Σ m|v|), and the serial sweep gives the same bits on one or two threads.
+    let mut initial = shearlab::bench::bench_state(1500, 3);
+    initial.walls.clear();
+    for m in &mut initial.materials {
+        m.normal_damping = NormalDamping::Coefficient(0.1);
+    }
+    initial.normal_dashpot = DashpotScheme::Implicit;
+    for i in 0..initial.particles.len() {
+        let rng = &mut initial.rng;
+        initial.particles.velocity[i] = Vector3::new(rng.range(-1.0, 1.0), rng.range(-1.0, 1.0), rng.range(-1.0, 1.0));
+    }
+    let momentum = |s: &SimState| -> (Vector3<f64>, f64) {
+        let p = &s.particles;
+        (0..p.len()).fold((Vector3::zeros(), 0.0), |(a, b), i| (a + p.velocity[i] * p.mass[i], b + p.velocity[i].norm() * p.mass[i]))
+    };
+    let (p0, scale) = momentum(&initial);
+    // Half the springs' own limit, above the explicit damped one.
+    let limit = |s: &SimState| Simulation::new(s.clone(), 1).unwrap().critical_time_step().smallest().unwrap();
+    let mut explicit = initial.clone();
+    explicit.normal_dashpot = DashpotScheme::Explicit;
+    let (springs, damped) = (limit(&initial), limit(&explicit));
+    initial.dt = 0.5 * springs.dt;
+    eprintln!("Δt {:e} s; explicit limit {:e} s ({})", initial.dt, damped.dt, damped.mode);
+    assert!(initial.dt > damped.dt, "the test must run where the explicit step cannot");
+    let run = |threads: usize| {
+        let mut sim = Simulation::new(initial.clone(), threads).unwrap();
+        sim.set_parallel_threshold(0);
+        sim.run_steps(600).unwrap();
+        eprintln!("sweeps per step {}", sim.stats().dashpot_sweeps as f64 / 600.0);
+        sim.state
+    };
+    let (a, b) = (run(1), run(2));
+    assert!(a == b, "one and two threads differ");
+    let (p1, _) = momentum(&a);
+    assert!((p1 - p0).norm() < 1e-12 * scale, "momentum drifted by {:e} of Σ m|v|", (p1 - p0).norm() / scale);
+    let e = &a.energy;
+    eprintln!("damping {:e} J of {:e} supplied, residual {:e}", e.damping, e.supplied(), e.balance_residual());
+    assert!(e.damping > 0.5 * e.supplied(), "the heavy dashpots took only {:e} of {:e} J", e.damping, e.supplied());
+}
