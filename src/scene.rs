@@ -458,6 +458,10 @@ pub struct BinderSpec {
     #[serde(default = "default_compression_factor")]
     pub compression_factor: Positive,
     pub yield_stress: Positive,
+    /// The stress the break criterion reads: `OuterFibre` (default, MODEL.md §6) or `Thesis`
+    /// ((4.27) literally: axial and shear stress of the beam, no bending term).
+    #[serde(default)]
+    pub stress: crate::dem::laws::bond::BondStress,
 }
 
 fn default_shear_factor() -> Positive {
@@ -1000,6 +1004,7 @@ impl Scene {
                             shear_factor: binder.shear_factor.0,
                             yield_stress: binder.yield_stress.0 * stress,
                             compression_factor: binder.compression_factor.0,
+                            stress: binder.stress,
                         },
                         damping_ratio: damping_ratio.0,
                     },

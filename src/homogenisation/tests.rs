@@ -71,7 +71,7 @@ const BLOCK: f64 = 2.0 * 1.01 * 1.7320508075688772 * A;
 
 fn bond_params() -> BondParams {
     BondParams {
-        material: BondMaterial { youngs_modulus: 1e9, shear_modulus: 4e8, shear_factor: 0.87, yield_stress: 1e12, compression_factor: 4.0 },
+        material: BondMaterial { youngs_modulus: 1e9, shear_modulus: 4e8, shear_factor: 0.87, yield_stress: 1e12, compression_factor: 4.0, stress: Default::default() },
         damping_ratio: 0.0,
     }
 }

@@ -109,6 +109,7 @@ fn parallel_force_pass_matches_serial_bit_for_bit() {
         shear_factor: 0.87,
         yield_stress: 2e6,
         compression_factor: 4.0,
+        stress: Default::default(),
     };
     let params = shearlab::dem::bonds::BondParams { material: binder, damping_ratio: 0.1 };
     let half = initial.particles.len() / 2;

@@ -33,6 +33,24 @@ pub struct BondMaterial {
     pub yield_stress: f64,
     /// Compression factor α_c (4): where σ₁₁ < 0 the bond breaks at α_c σ_y.
     pub compression_factor: f64,
+    /// Which stress the break criterion (4.28) reads.
+    #[serde(default)]
+    pub stress: BondStress,
+}
+
+/// The stress in a bond that the break criterion (4.28) compares with σ_y.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+pub enum BondStress {
+    /// MODEL.md §6: at the outer fibres of the end section, σ₁₁ = N/A ± |M_b| r_b/I and
+    /// τ = |V|/(α_s A) + |T| r_b/J; the bending moment of the stubby beam (L ≈ 2 r_b) dominates,
+    /// so a bond under compression and bending usually breaks at σ_y on its tension fibre.
+    #[default]
+    OuterFibre,
+    /// (4.27) as the thesis writes it: the beam's homogeneous stress from its linearised
+    /// displacement gradient, σ_b = E_b ε₁₁ e₁⊗e₁ + 2α_s G_b (ε₁₂ e₁⊗e₂ + ε₁₃ e₁⊗e₃), i.e.
+    /// σ₁₁ = N/A and σ₂₁, σ₃₁ = V/A with the element's shear force V = α_s G_b A γ: no bending
+    /// and no torsion term, one value per bond.
+    Thesis,
 }
 
 /// What a bond remembers from its creation.
@@ -146,9 +164,13 @@ pub fn bond_response(
     let bending = m_i.norm().max(m_j.norm());
     let sigma_axial = axial / area;
     let sigma_bend = bending * rb / inertia;
-    let tau = v.norm() / (m.shear_factor * area) + torque.abs() * rb / polar;
+    let (tau, (s_t, s_c)) = match m.stress {
+        BondStress::OuterFibre => {
+            (v.norm() / (m.shear_factor * area) + torque.abs() * rb / polar, (sigma_axial + sigma_bend, sigma_axial - sigma_bend))
+        }
+        BondStress::Thesis => (v.norm() / area, (sigma_axial, sigma_axial)),
+    };
     let von_mises = |s11: f64| (s11 * s11 + 3.0 * tau * tau).sqrt();
-    let (s_t, s_c) = (sigma_axial + sigma_bend, sigma_axial - sigma_bend);
     BondResponse {
         force_i,
         moment_i,
@@ -171,7 +193,7 @@ mod tests {
 
     /// Table 5.1 binder, SI.
     fn binder() -> BondMaterial {
-        BondMaterial { youngs_modulus: 7.11e10, shear_modulus: 2.0385e10, shear_factor: 0.87, yield_stress: 3.5e9, compression_factor: 4.0 }
+        BondMaterial { youngs_modulus: 7.11e10, shear_modulus: 2.0385e10, shear_factor: 0.87, yield_stress: 3.5e9, compression_factor: 4.0, stress: BondStress::OuterFibre }
     }
 
     const R: f64 = 0.2e-3;
@@ -328,5 +350,32 @@ mod tests {
         // Compression holds up to α_c σ_y.
         assert_eq!(at(-m.yield_stress * 3.9).breaks(&m), None);
         assert_eq!(at(-m.compression_factor * m.yield_stress * (1.0 + 1e-6)).breaks(&m), Some(BreakMode::Compression));
+    }
+
+    #[test]
+    fn thesis_stress_reads_axial_and_shear_stress_without_bending() {
+        // (4.27): σ₁₁ = N/A, σ₂₁ = V/A. Pure stretch breaks at σ_y as with the fibre stress;
+        // equal and opposite end rotations ±θ (pure bending: V = 0) leave
+        // σ_V = 0 however large M is, where the fibre reading sees M r_b/I.
+        let m = BondMaterial { stress: BondStress::Thesis, ..binder() };
+        let l0 = 2.0 * R;
+        let id = UnitQuaternion::identity();
+        let r = reference(l0);
+        let stretch = |sigma: f64| {
+            let dl = sigma * l0 / m.youngs_modulus;
+            bond_response(&Vector3::zeros(), &id, &Vector3::new(l0 + dl, 0.0, 0.0), &id, &r, &m)
+        };
+        assert_eq!(stretch(m.yield_stress * (1.0 - 1e-6)).breaks(&m), None);
+        assert_eq!(stretch(m.yield_stress * (1.0 + 1e-6)).breaks(&m), Some(BreakMode::Tension));
+        assert_eq!(stretch(-m.compression_factor * m.yield_stress * (1.0 + 1e-6)).breaks(&m), Some(BreakMode::Compression));
+        let theta = 0.05;
+        let (qi, qj) = (UnitQuaternion::from_scaled_axis(Vector3::z() * theta), UnitQuaternion::from_scaled_axis(Vector3::z() * -theta));
+        let bent = |m: &BondMaterial| bond_response(&Vector3::zeros(), &qi, &Vector3::new(l0, 0.0, 0.0), &qj, &r, m);
+        let thesis = bent(&m);
+        assert!(thesis.bending > 0.0 && thesis.shear < 1e-9 * thesis.bending / l0, "pure bending expected: {thesis:?}");
+        assert!(thesis.sigma_v_tension_fibre < 1e-6 * m.yield_stress && thesis.breaks(&m).is_none(), "{thesis:?}");
+        let fibre = bent(&binder());
+        let expected = fibre.bending * r.radius / (0.25 * std::f64::consts::PI * r.radius.powi(4));
+        assert!((fibre.sigma_v_tension_fibre / expected - 1.0).abs() < 1e-9, "{} vs {expected}", fibre.sigma_v_tension_fibre);
     }
 }
