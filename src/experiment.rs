@@ -397,6 +397,41 @@ impl Experiment {
         }
     }
 
+    /// The implicit dashpots' share of the axial force [`Self::height_and_force`] reports, N
+    /// (0 under explicit dashpots, whose share is not kept apart): the contacts of the platens
+    /// and of the membrane rows clamped to them, halved top minus bottom as there.
+    fn platen_dashpot_force(&self, st: &SimState) -> f64 {
+        if st.normal_dashpot != crate::dem::sim::DashpotScheme::Implicit || !matches!(self.plan.drive, Drive::Platens) {
+            return 0.0;
+        }
+        let side = |name: &str| st.walls.iter().position(|w| w.name == name);
+        let (Some(top), Some(bottom)) = (side("platen_top"), side("platen_bottom")) else { return 0.0 };
+        // +1 for the top platen and its rows, −1 for the bottom ones.
+        let mut row = vec![0.0f64; st.particles.len()];
+        for m in &st.membranes {
+            for c in 0..m.cols {
+                row[m.nodes[(m.rows - 1) * m.cols + c] as usize] = 1.0;
+                row[m.nodes[c] as usize] = -1.0;
+            }
+        }
+        let mut f = 0.0;
+        for c in st.wall_contacts.iter().filter(|c| c.state.touching) {
+            let sign = if c.wall as usize == top {
+                1.0
+            } else if c.wall as usize == bottom {
+                -1.0
+            } else {
+                0.0
+            };
+            f += sign * c.state.damper_force * c.state.normal.z;
+        }
+        for c in st.pairs.iter().filter(|c| c.state.touching && c.state.damper_force != 0.0) {
+            // The force on j is +damper n, on i −damper n.
+            f += (row[c.j as usize] - row[c.i as usize]) * c.state.damper_force * c.state.normal.z;
+        }
+        0.5 * f
+    }
+
     fn height_and_force(&self, st: &SimState) -> (f64, f64) {
         match self.plan.drive {
             Drive::Platens => {
@@ -566,7 +601,11 @@ impl Experiment {
                 // proportion to the relative stress error ([`DEFAULT_SERVO_RATE`]).
                 let (h, f) = self.height_and_force(&sim.state);
                 let section = self.extent_section(&sim.state);
-                let error = (f / section - pressure) / pressure;
+                // The servo reads the elastic reaction: implicit dashpots at the platens push
+                // back with N_c D_n v at the servo's own speed (Table 5.1's D_n = 100 N·s/m:
+                // ~2 p on the reduced specimen at 0.1 1/s), which made it limit-cycle between
+                // 0.1 p and 2 p with the grains at rest.
+                let error = ((f - self.platen_dashpot_force(&sim.state)) / section - pressure) / pressure;
                 if matches!(self.plan.drive, Drive::Platens) {
                     let v = 0.5 * servo_rate * h * error.clamp(-1.0, 1.0);
                     self.set_drive(sim, v, -v, &[], &[]);

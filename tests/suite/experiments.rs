@@ -23,8 +23,22 @@ fn root() -> PathBuf {
 
 /// Loads `scenes/<name>.ron` with its `stages: [...]` list replaced by `stages`.
 fn scene_with_stages(name: &str, stages: Option<&str>) -> Scene {
+    edited_scene(name, stages, |t| t)
+}
+
+/// Table 5.1's normal damping D_n = 100 N·s/m (N·ms/mm) on every material, with implicit
+/// dashpots (the explicit step would have to be 8–100× smaller).
+fn table_5_1_damping(text: String) -> String {
+    let text = text.replace("normal_damping: Restitution(0.5)", "normal_damping: Coefficient(100)");
+    let at = text.find("\n    time_step:").expect("scene has a time step");
+    let mut text = text;
+    text.insert_str(at, "\n    normal_dashpot: Implicit,");
+    text
+}
+
+fn edited_scene(name: &str, stages: Option<&str>, edit: impl Fn(String) -> String) -> Scene {
     let path = root().join(format!("scenes/{name}.ron"));
-    let mut text = std::fs::read_to_string(&path).unwrap();
+    let mut text = edit(std::fs::read_to_string(&path).unwrap());
     if let Some(stages) = stages {
         let a = text.find("    stages: [").unwrap();
         let b = a + text[a..].find("\n    ],").unwrap() + "\n    ],".len();
@@ -99,6 +113,19 @@ fn boundary_stress(st: &SimState, mat: u16, volume: f64) -> Matrix3<f64> {
 
 #[test]
 fn membrane_confined_specimen_carries_the_confining_pressure() {
+    membrane_confined_specimen_at_rest(|t| t, "membrane-confined");
+}
+
+#[test]
+fn membrane_confined_specimen_carries_the_confining_pressure_with_table_5_1_dashpots() {
+    // The same with D_n = 100 N·s/m, implicit: the dashpots at the platens push back with
+    // N_c D_n v at the servo's speed (~2 p here), so a servo reading the whole platen force
+    // limit-cycled between 0.1 p and 2 p with the grains at rest (measured); it reads the
+    // elastic reaction, and the specimen must come to rest at p as with e = 0.5.
+    membrane_confined_specimen_at_rest(table_5_1_damping, "membrane-confined-table-5-1");
+}
+
+fn membrane_confined_specimen_at_rest(edit: fn(String) -> String, out: &str) {
     // The reduced biaxial specimen, relaxed and confined at p = 0.1 MPa until at rest (servo
     // platens towards the same axial stress). Its Love–Weber stress must then equal what the
     // platens carry axially (z) and, laterally (x), −p times the share of the face whose
@@ -108,13 +135,14 @@ fn membrane_confined_specimen_carries_the_confining_pressure() {
     // it bulges (tension T over curvature 1/R_b: T ~ k ε with ε < 1 % gives < 1 % of p at R_b
     // ~ the specimen width); the volume is taken between the membranes' contact surfaces
     // (node centres ∓ r_m), which the bulge makes uncertain by ~ r_m/w ≈ 2 %.
-    let scene = scene_with_stages(
+    let scene = edited_scene(
         "biaxial_unbonded_small",
         Some(
             "Relax(damping: 50, energy_ratio: 1e-3, max_duration: 5, pressure: 0.1), Confine(pressure: 0.1, damping: 2.0, tolerance: 2e-3, max_duration: 40)",
         ),
+        edit,
     );
-    let app = run(&scene, "membrane-confined", |_| {});
+    let app = run(&scene, out, |_| {});
     let exp = &app.world().resource::<DemExperiment>().0;
     let confine = exp.records.iter().rfind(|r| r.stage == "confine").unwrap();
     // At rest: the kinetic energy is a small fraction of the elastic one.
