@@ -70,10 +70,7 @@ const MIDDLE: usize = (2 * 5 + 2) * 5 + 2;
 const BLOCK: f64 = 2.0 * 1.01 * 1.7320508075688772 * A;
 
 fn bond_params() -> BondParams {
-    BondParams {
-        material: BondMaterial { youngs_modulus: 1e9, shear_modulus: 4e8, shear_factor: 0.87, yield_stress: 1e12, compression_factor: 4.0, stress: Default::default() },
-        damping_ratio: 0.0,
-    }
+    BondParams { material: BondMaterial::new(1e9, 4e8, 1e12), damping_ratio: 0.0 }
 }
 
 /// A 5×5×5 simple-cubic lattice of radius a/2 bonded to its six neighbours (r_b = a/2,

@@ -10,7 +10,7 @@ use shearlab::dem::{Motion, SimState, Simulation};
 
 /// Table 5.1 binder, SI.
 fn binder() -> BondMaterial {
-    BondMaterial { youngs_modulus: 7.11e10, shear_modulus: 2.0385e10, shear_factor: 0.87, yield_stress: 3.5e9, compression_factor: 4.0, stress: Default::default() }
+    BondMaterial::table_5_1()
 }
 
 const R: f64 = 0.2e-3;

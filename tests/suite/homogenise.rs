@@ -70,7 +70,7 @@ fn planted_run(dir: &Path) -> (SimState, f64) {
         st.particles.push(x, r, 2500.0, 0);
     }
     st.walls = box_of_walls(side, 1);
-    let binder = BondMaterial { youngs_modulus: 1e9, shear_modulus: 4e8, shear_factor: 0.87, yield_stress: 1e12, compression_factor: 4.0, stress: Default::default() };
+    let binder = BondMaterial::new(1e9, 4e8, 1e12);
     st.bonds.create_within_gap(&st.particles, BondParams { material: binder, damping_ratio: 0.0 }, 0.02e-3, 0.0, |_, _| true);
     // Loads: the packing's contacts, found by one force evaluation of the core.
     let st = shearlab::dem::Simulation::new(st, 1).unwrap().state;

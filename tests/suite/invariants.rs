@@ -103,14 +103,7 @@ fn parallel_force_pass_matches_serial_bit_for_bit() {
     }
     // Bonds between the first half of the grains, weak enough that many break while stirred:
     // the bond pass, its deletions and the break log must not depend on the thread count either.
-    let binder = shearlab::dem::laws::bond::BondMaterial {
-        youngs_modulus: 1e9,
-        shear_modulus: 4e8,
-        shear_factor: 0.87,
-        yield_stress: 2e6,
-        compression_factor: 4.0,
-        stress: Default::default(),
-    };
+    let binder = shearlab::dem::laws::bond::BondMaterial::new(1e9, 4e8, 2e6);
     let params = shearlab::dem::bonds::BondParams { material: binder, damping_ratio: 0.1 };
     let half = initial.particles.len() / 2;
     let r_mean = initial.particles.radius[0];

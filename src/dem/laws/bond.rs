@@ -38,6 +38,19 @@ pub struct BondMaterial {
     pub stress: BondStress,
 }
 
+impl BondMaterial {
+    /// A binder with Young's modulus E_b and shear modulus G_b (Pa) and yield stress σ_y (Pa),
+    /// α_s = 0.87, α_c = 4 (Table 5.1), outer-fibre stress.
+    pub fn new(youngs_modulus: f64, shear_modulus: f64, yield_stress: f64) -> Self {
+        Self { youngs_modulus, shear_modulus, shear_factor: 0.87, yield_stress, compression_factor: 4.0, stress: BondStress::OuterFibre }
+    }
+
+    /// Table 5.1's binder: E_b = 71 100 N/mm², G_b = 20 385 N/mm², σ_y = 3 500 N/mm², in Pa.
+    pub fn table_5_1() -> Self {
+        Self::new(7.11e10, 2.0385e10, 3.5e9)
+    }
+}
+
 /// The stress in a bond that the break criterion (4.28) compares with σ_y.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 pub enum BondStress {
@@ -193,7 +206,7 @@ mod tests {
 
     /// Table 5.1 binder, SI.
     fn binder() -> BondMaterial {
-        BondMaterial { youngs_modulus: 7.11e10, shear_modulus: 2.0385e10, shear_factor: 0.87, yield_stress: 3.5e9, compression_factor: 4.0, stress: BondStress::OuterFibre }
+        BondMaterial::table_5_1()
     }
 
     const R: f64 = 0.2e-3;
