@@ -192,23 +192,85 @@ pub fn analyse_band(
     plane_strain: bool,
     out: &Path,
 ) -> Result<(serde_json::Value, Vec<String>), String> {
+    analyse_band_with(reference, current, material, plane_strain, out, BandScore::Auto, 0.0)
+}
+
+/// The grains that vote in a band analysis of `st`: those of `material` that move freely and
+/// stayed with the specimen ([`stayed_with_specimen`]), less those within `boundary_d50` d50
+/// (count median of the voters) of the extent of the grains along the loaded axes: x and z
+/// for plane strain (membranes and platens), z for a cylinder (its driven layers).
+pub fn voting_grains(st: &SimState, material: u16, plane_strain: bool, boundary_d50: f64) -> Vec<bool> {
+    let p = &st.particles;
+    let mine: Vec<bool> = p.material.iter().map(|&m| m == material).collect();
+    let stayed = stayed_with_specimen(&p.position, &p.radius, &mine);
+    let body: Vec<bool> = (0..p.len()).map(|i| mine[i] && p.motion[i].is_free() && stayed[i]).collect();
+    if boundary_d50 == 0.0 {
+        return body;
+    }
+    let radii: Vec<f64> = (0..p.len()).filter(|&i| body[i]).map(|i| p.radius[i]).collect();
+    let layer = boundary_d50 * crate::dem::grading::median_diameter(&radii).unwrap_or(0.0);
+    let (lo, hi) = (0..p.len())
+        .filter(|&i| body[i])
+        .fold((nalgebra::Vector3::repeat(f64::INFINITY), nalgebra::Vector3::repeat(f64::NEG_INFINITY)), |(a, b), i| {
+            (a.inf(&p.position[i]), b.sup(&p.position[i]))
+        });
+    let axes: &[usize] = if plane_strain { &[0, 2] } else { &[2] };
+    (0..p.len()).map(|i| body[i] && axes.iter().all(|&a| p.position[i][a] > lo[a] + layer && p.position[i][a] < hi[a] - layer)).collect()
+}
+
+/// What marks a grain as "in the band" for [`analyse_band_with`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+pub enum BandScore {
+    /// Broken-bond fraction where bonds broke, else frictional dissipation ([`analyse_band`]).
+    #[default]
+    Auto,
+    /// |rotation since the reference| (the experiments tests' measure).
+    Rotation,
+    /// Frictional dissipation since the reference per grain volume (Fig 5.7).
+    Dissipation,
+    /// Broken fraction of the grain's initial bonds (Figs 5.3, 5.6).
+    BrokenBonds,
+}
+
+/// [`analyse_band`] with a chosen score, and the grains within `boundary_d50` d50 of the
+/// specimen's loaded faces left out of the vote (as in the experiments tests: the x and z
+/// extent of the grains for plane strain, platens and membranes; z only for a cylinder, its
+/// driven layers). 0 keeps every grain.
+pub fn analyse_band_with(
+    reference: &SimState,
+    current: &SimState,
+    material: u16,
+    plane_strain: bool,
+    out: &Path,
+    score: BandScore,
+    boundary_d50: f64,
+) -> Result<(serde_json::Value, Vec<String>), String> {
     let p = &current.particles;
     let p0 = &reference.particles;
     if p0.len() != p.len() {
         return Err(format!("the reference has {} particles, the state {}", p0.len(), p.len()));
     }
+    if !(boundary_d50 >= 0.0 && boundary_d50.is_finite()) {
+        return Err(format!("boundary layer {boundary_d50} d50: must be a finite number ≥ 0"));
+    }
     let mine: Vec<bool> = p.material.iter().map(|&m| m == material).collect();
     let stayed = stayed_with_specimen(&p.position, &p.radius, &mine);
-    let include: Vec<bool> = (0..p.len()).map(|i| mine[i] && p.motion[i].is_free() && stayed[i]).collect();
+    let include = voting_grains(current, material, plane_strain, boundary_d50);
     let left = (0..p.len()).filter(|&i| mine[i] && !stayed[i]).count();
     let rotation: Vec<nalgebra::Vector3<f64>> = (0..p.len()).map(|i| p.rotation[i] - p0.rotation[i]).collect();
     let broken: Vec<f64> = (0..p.len()).map(|i| current.bonds.broken_fraction(i)).collect();
     let dissipation: Vec<f64> =
         (0..p.len()).map(|i| (p.dissipated[i] - p0.dissipated[i]) / (4.0 / 3.0 * std::f64::consts::PI * p.radius[i].powi(3))).collect();
     let bonded = current.bonds.broken.len() > reference.bonds.broken.len();
-    let indicator = if bonded { &broken[..] } else { &dissipation[..] };
-    let input =
-        BandInput { positions: &p.position, rotations: &rotation, radii: &p.radius, include: Some(&include), indicator: Some(indicator) };
+    let (indicator, detected_from) = match score {
+        BandScore::Auto if bonded => (Some(&broken[..]), "broken-bond fraction"),
+        BandScore::BrokenBonds => (Some(&broken[..]), "broken-bond fraction"),
+        BandScore::Auto | BandScore::Dissipation => {
+            (Some(&dissipation[..]), "frictional dissipation since the reference, per grain volume")
+        }
+        BandScore::Rotation => (None, "rotation since the reference"),
+    };
+    let input = BandInput { positions: &p.position, rotations: &rotation, radii: &p.radius, include: Some(&include), indicator };
     let params = BandParams { search: if plane_strain { BandSearch::PlaneStrain } else { BandSearch::Spatial }, ..BandParams::default() };
     let report = detect_band(&input, &params).map_err(|e| e.to_string())?;
     let mut fields = vec![SliceField { name: "dissipated", label: "dissipation since loading (J/m³)", values: &dissipation }];
@@ -230,7 +292,9 @@ pub fn analyse_band(
         "localisation": report.localisation,
         "polarisation_strike_fraction": report.polarisation.as_ref().map(|q| q.strike_fraction),
         "band_grains": report.band_grains.len(),
-        "detected_from": if bonded { "broken-bond fraction" } else { "frictional dissipation since the reference, per grain volume" },
+        "detected_from": detected_from,
+        "boundary_layer_d50": boundary_d50,
+        "grains_voting": include.iter().filter(|&&x| x).count(),
         "grains_left_specimen": left,
         "separation": separation,
         "notes": report.notes,

@@ -114,6 +114,14 @@ enum Command {
         /// Reference step; default: the start of loading.
         #[arg(long)]
         reference: Option<u64>,
+        /// What marks the band: auto (broken bonds where bonds broke, else frictional
+        /// dissipation), rotation, dissipation or broken-bonds.
+        #[arg(long, default_value = "auto")]
+        score: String,
+        /// Leave the grains within this many d50 of the loaded faces out of the vote (the
+        /// experiments tests use 2 for the biaxial specimens).
+        #[arg(long, default_value_t = 0.0)]
+        boundary_d50: f64,
     },
     /// Times the all-grain REV field (one REV per grain) on a dense packing.
     BenchRev {
@@ -259,7 +267,15 @@ fn run(cli: Cli) -> Result<()> {
             print_report(&report);
             Ok(())
         }
-        Command::Band { run_dir, step, reference } => {
+        Command::Band { run_dir, step, reference, score, boundary_d50 } => {
+            use shearlab::experiment_outputs::BandScore;
+            let score = match score.as_str() {
+                "auto" => BandScore::Auto,
+                "rotation" => BandScore::Rotation,
+                "dissipation" => BandScore::Dissipation,
+                "broken-bonds" => BandScore::BrokenBonds,
+                other => anyhow::bail!("--score {other}: expected auto, rotation, dissipation or broken-bonds"),
+            };
             let load = |s: u64| -> Result<shearlab::dem::SimState> {
                 let path = shearlab::runner::state_file(&run_dir, s);
                 let text = std::fs::read_to_string(&path)
@@ -290,7 +306,8 @@ fn run(cli: Cli) -> Result<()> {
             let plane_strain = !c.membranes.is_empty() || c.walls.iter().any(|w| w.name == "wall_front");
             let out = run_dir.join(format!("band_{step}"));
             let (summary, files) =
-                shearlab::experiment_outputs::analyse_band(&r, &c, material, plane_strain, &out).map_err(anyhow::Error::msg)?;
+                shearlab::experiment_outputs::analyse_band_with(&r, &c, material, plane_strain, &out, score, boundary_d50)
+                    .map_err(anyhow::Error::msg)?;
             println!("{}", serde_json::to_string_pretty(&summary)?);
             println!("wrote {} files into {}", files.len(), out.display());
             Ok(())

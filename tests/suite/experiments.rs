@@ -12,6 +12,7 @@ use bevy::prelude::App;
 use nalgebra::{Matrix3, Vector3};
 use shearlab::band::{BandInput, BandParams, BandReport, BandSearch, detect_band};
 use shearlab::dem::{SimState, WallShape};
+use shearlab::experiment_outputs::BandScore;
 use shearlab::homogenisation::{RevRow, rev_rows};
 use shearlab::runner::{DemExperiment, DemSimulation, DemStatus, finish_plugins, headless_app};
 use shearlab::scene::Scene;
@@ -259,12 +260,12 @@ fn unbonded_biaxial_localises_after_the_peak() {
     let scene = scene_with_stages("biaxial_unbonded_small", Some(stages));
     type Snapshot = (f64, Vec<Vector3<f64>>, Vec<Vector3<f64>>);
     let mut snapshots: Vec<Snapshot> = vec![];
-    let mut dissipated0: Option<Vec<f64>> = None;
+    let mut load_start: Option<SimState> = None;
     let app = run(&scene, "biaxial-unbonded-band", |app| {
         let exp = &app.world().resource::<DemExperiment>().0;
         let st = &app.world().resource::<DemSimulation>().0.state;
         if exp.load_start_step().is_some() {
-            dissipated0.get_or_insert_with(|| st.particles.dissipated.clone());
+            load_start.get_or_insert_with(|| st.clone());
             if snapshots.last().is_none_or(|s| exp.last().axial_strain > s.0 + 0.002) {
                 snapshots.push((exp.last().axial_strain, exp.rotation_since_load(st), st.particles.position.clone()));
             }
@@ -277,20 +278,16 @@ fn unbonded_biaxial_localises_after_the_peak() {
     assert!(peak_strain < 0.5 * last.axial_strain, "peak at strain {peak_strain}, the run ends at {}", last.axial_strain);
     assert!(last.axial_stress < 0.95 * peak, "no softening: peak {peak:e} Pa, final {:e} Pa", last.axial_stress);
     let p = &st.particles;
-    let stayed = exp.with_specimen(st);
     // Grains within 2 d50 of the platens or the membranes (the x and z extent of the specimen
     // now) do not vote: against the rigid platens and the membrane nodes they rotate from the
     // first strain increment (measured: L ≈ 2 on the rotations already at 0.3 % strain, in a
     // slab along a platen), a boundary layer, not a band.
-    let d50 = shearlab::homogenisation::d50(st);
-    let body: Vec<usize> = (0..p.len()).filter(|&i| p.motion[i].is_free() && stayed[i]).collect();
-    let (lo, hi) = body.iter().fold((Vector3::repeat(f64::INFINITY), Vector3::repeat(f64::NEG_INFINITY)), |(a, b), &i| {
-        (a.inf(&p.position[i]), b.sup(&p.position[i]))
-    });
-    let inner = |x: &Vector3<f64>| [0, 2].iter().all(|&a| x[a] > lo[a] + 2.0 * d50 && x[a] < hi[a] - 2.0 * d50);
-    let include: Vec<bool> = (0..p.len()).map(|i| p.motion[i].is_free() && stayed[i] && inner(&p.position[i])).collect();
-    let rotation = exp.rotation_since_load(st);
-    let d0 = dissipated0.expect("loading started");
+    let include = shearlab::experiment_outputs::voting_grains(st, 0, true, 2.0);
+    // Rotations and dissipation since the first output of the loading stage (as `shearlab band`
+    // measures them from a saved state).
+    let reference = load_start.expect("loading started");
+    let rotation: Vec<Vector3<f64>> = (0..p.len()).map(|i| p.rotation[i] - reference.particles.rotation[i]).collect();
+    let d0 = &reference.particles.dissipated;
     let dissipation: Vec<f64> = (0..p.len()).map(|i| (p.dissipated[i] - d0[i]) / p.radius[i].powi(3)).collect();
     let params = BandParams { search: BandSearch::PlaneStrain, ..BandParams::default() };
     let on = |indicator: Option<&[f64]>| {
@@ -309,14 +306,19 @@ fn unbonded_biaxial_localises_after_the_peak() {
     );
     assert!(by_rotation.localisation.localised, "rotations not in a band: {:?}", by_rotation.localisation);
     assert!(by_dissipation.localisation.localised, "dissipation not in a band: {:?}", by_dissipation.localisation);
+    // `shearlab band --score rotation --boundary-d50 2` is this measure.
+    let out = root().join("target/test-out/biaxial-unbonded-band/band_cli");
+    let (summary, _) = shearlab::experiment_outputs::analyse_band_with(&reference, st, 0, true, &out, BandScore::Rotation, 2.0).unwrap();
+    assert_eq!(summary["localisation"]["ratio"].as_f64(), Some(by_rotation.localisation.ratio), "{summary}");
     // Not asserted: the same measure before the peak. This specimen reaches its peak at ~0.05 %
     // strain (σ₁/σ₃ ≈ 2.2 right after the elastic step, then a plateau to ~1.5 %), and its
     // rotations since loading score L ≈ 1.8 already at the first row (printed below), 1.74 with
     // the grains of fewer than 4 contacts left out. Confined at 1 MPa it hardens to a peak at
     // ~2 %, yet its rotations score L 1.7–2.3 in inclined slabs (43–58°) from 0.1 % on: the
-    // rotations concentrate in strips during hardening, before the stress peak. The contrast
-    // before/after the peak is asserted on the bonded cylinder, whose broken bonds are zero
-    // before it.
+    // rotations concentrate in strips during hardening, before the stress peak. With Table
+    // 5.1's damping (D_n = 100 N·s/m, implicit) the peak moves to 0.47 % and the rotations
+    // score 1.70–1.77 before it (README, "Damping at Table 5.1"). The contrast before/after
+    // the peak is asserted on the bonded cylinder, whose broken bonds are zero before it.
     for s in snapshots.iter().step_by(10) {
         let input = BandInput { positions: &s.2, rotations: &s.1, radii: &p.radius, include: Some(&include), indicator: None };
         if let Ok(r) = detect_band(&input, &params) {
