@@ -1,7 +1,7 @@
 //! Builders shared by the verification tests.
 
 use nalgebra::Vector3;
-use shearlab::dem::material::{Material, NormalLawKind};
+use shearlab::dem::material::{Material, NormalDamping, NormalLawKind};
 use shearlab::dem::{Motion, SimState, Simulation, Wall, WallShape};
 
 /// An elastic frictionless Hertz material.
@@ -106,3 +106,24 @@ pub fn rel(a: f64, b: f64) -> f64 {
 }
 
 pub const FIXED: Motion = Motion::FIXED;
+
+/// A free glass grain (r = 0.01 m, linear law k = 1e8 N/m) resting under g = 1000 m/s² on a
+/// fixed one: one oscillator, ω = √(k/m), whose exact undamped Verlet limit is 2√(m/k). It
+/// starts at rest at 1.5 × its equilibrium overlap δ_eq = mg/k (returned, m), so the contact
+/// never opens while stable. `zeta` > 0 adds a dashpot of that damping ratio against m (the
+/// fixed partner acts as a wall); the step is `dt_factor` × 2√(m/k).
+pub fn resting_grain(zeta: f64, dt_factor: f64) -> (SimState, f64) {
+    let (k, r, g) = (1e8, 0.01, 1000.0);
+    let m = 2800.0 * 4.0 / 3.0 * std::f64::consts::PI * r * r * r;
+    let mut glass = linear_material("glass", k, 2800.0);
+    if zeta > 0.0 {
+        glass.normal_damping = NormalDamping::Coefficient(2.0 * zeta * (m * k).sqrt());
+    }
+    let delta_eq = m * g / k;
+    let mut st = SimState::new(vec![glass], dt_factor * 2.0 * (m / k).sqrt(), 1e-4, 1);
+    st.gravity = Vector3::new(0.0, 0.0, -g);
+    let a = st.particles.push(Vector3::zeros(), r, 2800.0, 0);
+    st.particles.motion[a] = FIXED;
+    st.particles.push(Vector3::new(0.0, 0.0, 2.0 * r - 1.5 * delta_eq), r, 2800.0, 0);
+    (st, delta_eq)
+}

@@ -56,21 +56,10 @@ fn implicit_dashpot_converges_to_lin1_at_first_order() {
     }
 }
 
-/// A free glass grain (r = 0.01 m, linear law k = 1e8 N/m) resting under g = 1000 m/s² on a
-/// fixed one, released at 1.5 × its equilibrium overlap δ_eq = mg/k, damping ratio ζ against
-/// m (the fixed partner is a wall for the dashpot), step `dt_factor` × the undamped limit 2√(m/k).
+/// The common resting grain with damping ratio ζ and the given dashpot scheme.
 fn resting_grain(zeta: f64, dt_factor: f64, scheme: DashpotScheme) -> (SimState, f64) {
-    let (k, r, g) = (1e8, 0.01, 1000.0);
-    let m = 2800.0 * 4.0 / 3.0 * std::f64::consts::PI * r * r * r;
-    let mut glass = linear_material("glass", k, 2800.0);
-    glass.normal_damping = NormalDamping::Coefficient(2.0 * zeta * (m * k).sqrt());
-    let delta_eq = m * g / k;
-    let mut st = SimState::new(vec![glass], dt_factor * 2.0 * (m / k).sqrt(), 1e-4, 1);
-    st.gravity = Vector3::new(0.0, 0.0, -g);
+    let (mut st, delta_eq) = crate::common::resting_grain(zeta, dt_factor);
     st.normal_dashpot = scheme;
-    let a = st.particles.push(Vector3::zeros(), r, 2800.0, 0);
-    st.particles.motion[a] = FIXED;
-    st.particles.push(Vector3::new(0.0, 0.0, 2.0 * r - 1.5 * delta_eq), r, 2800.0, 0);
     (st, delta_eq)
 }
 

@@ -22,23 +22,11 @@ fn step_above_critical_is_refused() {
     Simulation::new(ok, 1).expect("0.95 Δt_c is accepted");
 }
 
-/// A free glass grain resting under strong gravity on a fixed one (linear law, k = 1e8 N/m):
-/// one undamped oscillator, ω = √(k/m), whose exact Verlet limit is 2√(m/k). It starts at
-/// 1.5 × its equilibrium overlap so the contact never opens while stable.
+/// The common resting grain, undamped, with the set-up check off: its estimate (m* = m/2)
+/// would refuse both runs.
 fn resting_grain(dt_factor: f64) -> (SimState, f64) {
-    let k = 1e8;
-    let glass = linear_material("glass", k, 2800.0);
-    let r = 0.01;
-    let m = 2800.0 * 4.0 / 3.0 * std::f64::consts::PI * r * r * r;
-    let g = 1000.0;
-    let delta_eq = m * g / k;
-    let dt_limit = 2.0 * (m / k).sqrt();
-    let mut st = SimState::new(vec![glass], dt_factor * dt_limit, 1e-4, 1);
-    st.gravity = Vector3::new(0.0, 0.0, -g);
-    st.allow_above_critical = true; // the set-up estimate (m* = m/2) would refuse both runs
-    let a = st.particles.push(Vector3::zeros(), r, 2800.0, 0);
-    st.particles.motion[a] = FIXED;
-    st.particles.push(Vector3::new(0.0, 0.0, 2.0 * r - 1.5 * delta_eq), r, 2800.0, 0);
+    let (mut st, delta_eq) = crate::common::resting_grain(0.0, dt_factor);
+    st.allow_above_critical = true;
     (st, delta_eq)
 }
 
