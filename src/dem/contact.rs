@@ -114,11 +114,9 @@ pub fn evaluate(p: &PairParams, k: &ContactKinematics, st: &mut ContactState, dt
     let n = k.n;
     // δ̇ = (v_i − v_j)·n: the rotational terms of v_c are perpendicular to n.
     let vn_end = k.v_c_end.dot(&n);
-    let mut normal = laws::normal_force(&p.normal, k.delta, if implicit_dashpot { 0.0 } else { vn_end }, k.r_star, k.m_star);
-    let elastic_force = normal.force;
-    if implicit_dashpot {
-        normal.force = (normal.elastic + st.damper_force).max(0.0);
-    }
+    let normal = laws::normal_force(&p.normal, k.delta, if implicit_dashpot { 0.0 } else { vn_end }, k.r_star, k.m_star);
+    // The normal force the Coulomb limit and the rolling cap see.
+    let limit_force = if implicit_dashpot { (normal.elastic + st.damper_force).max(0.0) } else { normal.force };
     let v_t = k.v_c - n * k.v_c.dot(&n);
     let v_t_end = k.v_c_end - n * vn_end;
     let k_t = match p.tangential {
@@ -135,7 +133,7 @@ pub fn evaluate(p: &PairParams, k: &ContactKinematics, st: &mut ContactState, dt
         p.tangential_damping,
         p.static_friction,
         p.dynamic_friction,
-        normal.force,
+        limit_force,
         st.sliding,
     );
     let mut damping_power = normal.dissipation;
@@ -148,7 +146,7 @@ pub fn evaluate(p: &PairParams, k: &ContactKinematics, st: &mut ContactState, dt
     st.rolling_plastic = false;
     if p.rolling_shape > 0.0 {
         let d_n = if p.rolling_damping { normal.damping } else { 0.0 };
-        let rp = RollingParams::new(p.rolling_shape, 2.0 * k.r_star, p.rolling_stiffness, d_n, normal.force, p.rolling_limit);
+        let rp = RollingParams::new(p.rolling_shape, 2.0 * k.r_star, p.rolling_stiffness, d_n, limit_force, p.rolling_limit);
         let w = k.omega_rel * dt;
         let dphi_r = w - n * n.dot(&w); // (4.9): twisting is not resisted
         let rate_end = k.omega_rel_end - n * n.dot(&k.omega_rel_end);
@@ -166,7 +164,6 @@ pub fn evaluate(p: &PairParams, k: &ContactKinematics, st: &mut ContactState, dt
     if implicit_dashpot {
         st.normal = n;
         st.damping_coefficient = normal.damping;
-        normal.force = elastic_force;
     }
     st.normal_force = normal.force;
     st.tangential_force = tan.force;
