@@ -12,12 +12,33 @@ use shearlab::io::study_files::{self as study, SlicePlane, StudyOptions, StudyRe
 #[derive(Parser)]
 #[command(name = "shearlab", version, about = "A laboratory for shear banding in granular matter")]
 struct Cli {
+    /// What to do; without one, the lab opens on its default scene.
     #[command(subcommand)]
-    command: Command,
+    command: Option<Command>,
 }
 
 #[derive(Subcommand)]
 enum Command {
+    /// Open the interactive lab (the default): a window that runs a scene, colours its grains
+    /// by any field, inspects REVs and replays saved runs.
+    #[cfg(feature = "window")]
+    Lab {
+        /// Scene to open first.
+        #[arg(default_value = shearlab::app::window::DEFAULT_SCENE)]
+        scene: PathBuf,
+        /// Runs started in the lab write into OUT/<scene name>/.
+        #[arg(long, default_value = "out/lab")]
+        out: PathBuf,
+        /// Worker threads of the physics.
+        #[arg(long, default_value_t = 1, value_parser = thread_count)]
+        threads: usize,
+        /// Open this run folder (made with `run … --save-states K`) for replay.
+        #[arg(long)]
+        replay: Option<PathBuf>,
+        /// Play, click a grain, save a screenshot and a report into DIR, and exit (the window test).
+        #[arg(long)]
+        self_test: Option<PathBuf>,
+    },
     /// Run a scene headless and write its outputs.
     Run {
         /// Scene file (RON, version 1).
@@ -235,7 +256,33 @@ fn main() -> ExitCode {
 }
 
 fn run(cli: Cli) -> Result<()> {
-    match cli.command {
+    #[cfg(feature = "window")]
+    let command = cli.command.unwrap_or(Command::Lab {
+        scene: shearlab::app::window::DEFAULT_SCENE.into(),
+        out: "out/lab".into(),
+        threads: 1,
+        replay: None,
+        self_test: None,
+    });
+    #[cfg(not(feature = "window"))]
+    let command = cli.command.context("no command given (this build has no lab window); see --help")?;
+    match command {
+        #[cfg(feature = "window")]
+        Command::Lab { scene, out, threads, replay, self_test } => {
+            if let Some(dir) = &self_test {
+                std::fs::create_dir_all(dir).with_context(|| dir.display().to_string())?;
+            }
+            let scenes_dir = scene.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(std::path::Path::new(".")).to_path_buf();
+            shearlab::app::window::run_lab(shearlab::app::window::LabOptions {
+                scene,
+                scenes_dir,
+                out_root: out,
+                threads,
+                replay,
+                self_test,
+            })
+            .map_err(anyhow::Error::msg)
+        }
         Command::Run { scene, out, threads, quiet, rrd, spawn, connect, record_every, contacts_every, color_by, save_states } => {
             use shearlab::app::recording::{RecordingOptions, Sink};
             let scene = shearlab::io::scene::Scene::load(&scene)?;

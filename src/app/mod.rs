@@ -1,10 +1,15 @@
 //! The application: the ECS plugin and headless runner ([`runner`]), rerun recordings
 //! ([`recording`]), the throughput benchmarks ([`bench`]) and the speed-against-accuracy
-//! suites ([`accuracy`]).
+//! suites ([`accuracy`]), edits of a running simulation ([`edits`]) and the interactive lab
+//! window ([`window`]).
 
 pub mod accuracy;
 pub mod bench;
+#[cfg(feature = "ecs")]
+pub mod edits;
 #[cfg(feature = "recording")]
 pub mod recording;
 #[cfg(feature = "ecs")]
 pub mod runner;
+#[cfg(feature = "window")]
+pub mod window;

@@ -5,7 +5,7 @@
 //!
 //! | # | set | system | what it does |
 //! |---|-----|--------|--------------|
-//! | 1 | [`DemSystems::SyncIn`] | `apply_controls` | turns [`DemControl`] (pause, single steps, budget) into this tick's step budget; later, UI edits are applied here |
+//! | 1 | [`DemSystems::SyncIn`] | `apply_controls` | turns [`DemControl`] (pause, single steps, budget) into this tick's step budget; `apply_edits` applies the queued UI edits ([`crate::app::edits`]) |
 //! | 2 | [`DemSystems::Step`] | `advance_simulation` | steps [`DemSimulation`] until the next output time, the end, or the budget |
 //! | 3 | [`DemSystems::WriteBack`] | `publish_status` | copies clock, energies and contact counts into [`DemStatus`] for renderers and UIs |
 //! | 4 | [`DemSystems::Output`] | `write_outputs` | writes output rows when due, the progress line, and at the end the summary; then sends `AppExit` |
@@ -23,6 +23,7 @@ use bevy::prelude::*;
 use bevy::time::TimeUpdateStrategy;
 use indicatif::{ProgressBar, ProgressStyle};
 
+use crate::app::edits::{DemEdits, apply_edits};
 use crate::dem::Simulation;
 use crate::io::experiment_files::ExperimentFiles;
 use crate::io::run_files::{RunOutputs, RunSummary, write_state};
@@ -74,13 +75,23 @@ pub struct DemControl {
     pub paused: bool,
     /// Steps to take while paused (consumed by the next tick).
     pub single_steps: u64,
-    /// Most steps one tick may take while playing (keeps a window responsive).
+    /// Most steps one tick may take while playing.
     pub max_steps_per_tick: u64,
+    /// A wall-clock deadline for this frame's steps (the lab sets it each frame to a share of
+    /// the frame time, so a window stays responsive on any scene); `None` headless. Checked
+    /// every [`DEADLINE_CHECK_STEPS`] steps; it never cuts a single step short.
+    pub deadline: Option<Instant>,
+    /// Send `AppExit` when the run ends (headless); the lab keeps its window open.
+    pub exit_when_finished: bool,
 }
+
+/// Steps between two reads of the clock against [`DemControl::deadline`] (a step of a
+/// 100-grain scene takes ~10 µs, so the deadline is met within ~0.1 ms).
+pub const DEADLINE_CHECK_STEPS: u64 = 8;
 
 impl Default for DemControl {
     fn default() -> Self {
-        Self { paused: false, single_steps: 0, max_steps_per_tick: 100_000 }
+        Self { paused: false, single_steps: 0, max_steps_per_tick: 100_000, deadline: None, exit_when_finished: true }
     }
 }
 
@@ -126,11 +137,30 @@ impl DemClock {
 #[derive(Resource)]
 pub struct DemRecorder {
     scene: Scene,
+    /// The run's folder.
+    dir: PathBuf,
     outputs: Option<RunOutputs>,
     threads: usize,
     started: Instant,
     /// The progress bar (indicatif: drawn on a terminal, silent otherwise) and its last update.
     progress: Option<(ProgressBar, Instant)>,
+}
+
+impl DemRecorder {
+    /// The run's scene (with the edits accepted so far).
+    pub fn scene(&self) -> &Scene {
+        &self.scene
+    }
+
+    /// The run's scene, for an edit.
+    pub fn scene_mut(&mut self) -> &mut Scene {
+        &mut self.scene
+    }
+
+    /// The run's output folder.
+    pub fn dir(&self) -> &Path {
+        &self.dir
+    }
 }
 
 /// The DEM systems and their sets (see the module documentation).
@@ -140,11 +170,12 @@ impl Plugin for DemPlugin {
     fn build(&self, app: &mut App) {
         app.init_resource::<DemControl>()
             .init_resource::<DemStatus>()
+            .init_resource::<DemEdits>()
             .configure_sets(FixedUpdate, (DemSystems::SyncIn, DemSystems::Step, DemSystems::WriteBack, DemSystems::Output).chain())
             .add_systems(
                 FixedUpdate,
                 (
-                    apply_controls.in_set(DemSystems::SyncIn),
+                    (apply_controls, apply_edits).in_set(DemSystems::SyncIn),
                     advance_simulation.in_set(DemSystems::Step),
                     publish_status.in_set(DemSystems::WriteBack),
                     write_outputs.in_set(DemSystems::Output),
@@ -158,6 +189,7 @@ fn apply_controls(mut control: ResMut<DemControl>, mut clock: ResMut<DemClock>) 
 }
 
 fn advance_simulation(
+    control: Res<DemControl>,
     mut sim: ResMut<DemSimulation>,
     mut clock: ResMut<DemClock>,
     mut status: ResMut<DemStatus>,
@@ -168,8 +200,15 @@ fn advance_simulation(
         return;
     }
     let sim = &mut sim.0;
-    for _ in 0..clock.budget {
+    for k in 0..clock.budget {
         if clock.due(sim) || clock.at_end(sim) {
+            break;
+        }
+        // Single steps asked for while paused are always taken; playing stops at the deadline.
+        if !control.paused
+            && k % DEADLINE_CHECK_STEPS == 0
+            && control.deadline.is_some_and(|d| Instant::now() >= d)
+        {
             break;
         }
         if let Err(e) = sim.step() {
@@ -208,6 +247,7 @@ pub fn write_outputs(
     mut rec: ResMut<DemRecorder>,
     mut status: ResMut<DemStatus>,
     mut exit: MessageWriter<AppExit>,
+    control: Res<DemControl>,
     mut experiment: Option<ResMut<DemExperiment>>,
     mut experiment_files: Option<ResMut<DemExperimentFiles>>,
 ) {
@@ -261,7 +301,9 @@ pub fn write_outputs(
             }
         }
         status.finished = true;
-        exit.write(if status.error.is_some() { AppExit::error() } else { AppExit::Success });
+        if control.exit_when_finished {
+            exit.write(if status.error.is_some() { AppExit::error() } else { AppExit::Success });
+        }
     }
 }
 
@@ -286,45 +328,83 @@ fn show_progress(bar: &ProgressBar, sim: &Simulation, clock: &DemClock, wall: f6
     }
 }
 
+/// Everything a run of `scene` puts into an app: the simulation, its clock, its output
+/// writers and, for a scene with stages, the experiment. [`headless_app`] inserts it into a
+/// `MinimalPlugins` app; the lab inserts it into its window's app (and again on reset).
+pub struct DemRun {
+    sim: DemSimulation,
+    clock: DemClock,
+    recorder: DemRecorder,
+    experiment: Option<(DemExperiment, DemExperimentFiles)>,
+}
+
+impl DemRun {
+    /// Builds the simulation of `scene` and creates its outputs in `out`.
+    pub fn new(scene: &Scene, out: &Path, threads: usize, progress: bool) -> Result<DemRun, RunError> {
+        let (mut sim, plan) = scene.build_experiment(threads).map_err(RunError::Scene)?;
+        let outputs = RunOutputs::create(out, scene, &sim).map_err(|e| RunError::Io(out.into(), e))?;
+        let experiment = match plan {
+            Some(plan) => {
+                let mut exp = Experiment::start(plan, &mut sim);
+                let mut files = DemExperimentFiles(Some(ExperimentFiles::create(out).map_err(|e| RunError::Io(out.into(), e))?));
+                files.keep_reference(&mut exp, &sim).map_err(|e| RunError::Io(out.into(), std::io::Error::other(e)))?;
+                Some((DemExperiment(exp), files))
+            }
+            None => None,
+        };
+        Ok(DemRun {
+            sim: DemSimulation(sim),
+            clock: DemClock {
+                end_time: scene.duration(),
+                output_interval: scene.output_interval(),
+                next_output: 0.0,
+                last_output_step: None,
+                budget: 0,
+            },
+            recorder: DemRecorder {
+                scene: scene.clone(),
+                dir: out.into(),
+                outputs: Some(outputs),
+                threads,
+                started: Instant::now(),
+                progress: progress.then(|| (progress_bar(), Instant::now())),
+            },
+            experiment,
+        })
+    }
+
+    /// Inserts the run into `app` (which has [`DemPlugin`]), replacing a previous run's
+    /// resources, and resets [`DemStatus`].
+    pub fn insert_into(self, world: &mut World) {
+        world.insert_resource(self.sim);
+        world.insert_resource(self.clock);
+        world.insert_resource(self.recorder);
+        world.insert_resource(DemStatus::default());
+        match self.experiment {
+            Some((e, files)) => {
+                world.insert_resource(e);
+                world.insert_resource(files);
+            }
+            None => {
+                world.remove_resource::<DemExperiment>();
+                world.remove_resource::<DemExperimentFiles>();
+            }
+        }
+    }
+}
+
 /// Builds the headless app for `scene`, writing into `out`. More plugins (the recording) may
 /// be added; then [`finish_plugins`] (or [`run_to_end`]) readies it, and each `app.update()`
 /// runs one tick; `DemStatus::finished` says when the run is over.
 pub fn headless_app(scene: &Scene, out: &Path, threads: usize, progress: bool) -> Result<App, RunError> {
-    let (mut sim, plan) = scene.build_experiment(threads).map_err(RunError::Scene)?;
-    let outputs = RunOutputs::create(out, scene, &sim).map_err(|e| RunError::Io(out.into(), e))?;
-    let experiment = match plan {
-        Some(plan) => {
-            let mut exp = Experiment::start(plan, &mut sim);
-            let mut files = DemExperimentFiles(Some(ExperimentFiles::create(out).map_err(|e| RunError::Io(out.into(), e))?));
-            files.keep_reference(&mut exp, &sim).map_err(|e| RunError::Io(out.into(), std::io::Error::other(e)))?;
-            Some((exp, files))
-        }
-        None => None,
-    };
+    let run = DemRun::new(scene, out, threads, progress)?;
     let tick = Duration::from_millis(10);
     let mut app = App::new();
     app.add_plugins(MinimalPlugins)
         .insert_resource(Time::<Fixed>::from_duration(tick))
         .insert_resource(TimeUpdateStrategy::ManualDuration(tick))
-        .add_plugins(DemPlugin)
-        .insert_resource(DemClock {
-            end_time: scene.duration(),
-            output_interval: scene.output_interval(),
-            next_output: 0.0,
-            last_output_step: None,
-            budget: 0,
-        })
-        .insert_resource(DemRecorder {
-            scene: scene.clone(),
-            outputs: Some(outputs),
-            threads,
-            started: Instant::now(),
-            progress: progress.then(|| (progress_bar(), Instant::now())),
-        })
-        .insert_resource(DemSimulation(sim));
-    if let Some((e, files)) = experiment {
-        app.insert_resource(DemExperiment(e)).insert_resource(files);
-    }
+        .add_plugins(DemPlugin);
+    run.insert_into(app.world_mut());
     Ok(app)
 }
 

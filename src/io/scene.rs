@@ -39,7 +39,7 @@ pub enum Units {
 
 /// Physical dimension of a scene value, for unit conversion.
 #[derive(Debug, Clone, Copy)]
-enum Dim {
+pub enum Dim {
     Length,
     Time,
     Velocity,
@@ -55,7 +55,7 @@ enum Dim {
 
 impl Units {
     /// Factor that turns a value of dimension `d` in these units into SI.
-    fn factor(self, d: Dim) -> f64 {
+    pub fn factor(self, d: Dim) -> f64 {
         let (l, m, t) = match self {
             Units::SI => (1.0, 1.0, 1.0),
             Units::Thesis => (1e-3, 1e-3, 1e-3),
@@ -797,7 +797,7 @@ impl Scene {
     }
 
     /// Cross-field checks that parsing alone cannot make.
-    fn check(&self) -> Result<(), SceneError> {
+    pub fn check(&self) -> Result<(), SceneError> {
         let f = &self.file;
         if f.version != 1 {
             return Err(self.error_at("version", 0, "version".into(), format!("{}: only version 1 is known", f.version)));

@@ -320,6 +320,69 @@ impl Experiment {
         self.plan.stages.get(self.current)
     }
 
+    /// Index of the stage now running (`plan.stages.len()` once the last one ended).
+    pub fn stage_index(&self) -> usize {
+        self.current
+    }
+
+    /// Whether the grains' friction is switched off by a frictionless confinement right now
+    /// (the materials of the scene return when it ends).
+    pub fn friction_suspended(&self) -> bool {
+        self.saved_materials.is_some()
+    }
+
+    /// Changes the nominal strain rate (1/s) of every loading stage from now on: of the one
+    /// running (its drive at once, or its ramp towards the new rate) and of those to come. A
+    /// running load may not change direction (its peak and stop criteria assume one sign).
+    pub fn set_strain_rate(&mut self, sim: &mut Simulation, rate: f64) -> Result<(), String> {
+        if !(rate.is_finite() && rate != 0.0) {
+            return Err(format!("{rate}: must be non-zero and finite"));
+        }
+        if let Some(l) = &self.load
+            && l.rate.signum() != rate.signum()
+        {
+            return Err(format!("{rate}: the running load goes the other way ({} 1/s); a load cannot change direction", l.rate));
+        }
+        let from = self.current.min(self.plan.stages.len());
+        for s in &mut self.plan.stages[from..] {
+            if let Stage::Load { strain_rate, .. } = s {
+                *strain_rate = rate;
+            }
+        }
+        if let Some(l) = &mut self.load {
+            l.rate = rate;
+            let elapsed = sim.state.time - self.stage_start.1;
+            let ramp = (elapsed * rate.abs() / LOAD_RAMP_STRAIN).min(1.0);
+            let (v, top, bottom) = (0.5 * rate * l.h0 * ramp, l.top.clone(), l.bottom.clone());
+            self.set_drive(sim, -v, v, &top, &bottom);
+        }
+        Ok(())
+    }
+
+    /// Changes the confining pressure p (Pa) of the confinement stages to come and, once
+    /// confinement has begun, the membranes' pressure now (the servo of a running confinement
+    /// follows the new target).
+    pub fn set_confining_pressure(&mut self, sim: &mut Simulation, p: f64) -> Result<(), String> {
+        if !(p.is_finite() && p > 0.0) {
+            return Err(format!("value {p} must be positive and finite"));
+        }
+        let mut confined = false;
+        for (k, s) in self.plan.stages.iter_mut().enumerate() {
+            if let Stage::Confine { pressure, .. } = s {
+                confined |= k <= self.current;
+                if k >= self.current {
+                    *pressure = p;
+                }
+            }
+        }
+        if confined {
+            for m in &mut sim.state.membranes {
+                m.pressure = p;
+            }
+        }
+        Ok(())
+    }
+
     /// Step at which loading started.
     pub fn load_start_step(&self) -> Option<u64> {
         self.records

@@ -20,3 +20,4 @@ mod restitution;
 mod runner;
 mod scene_options;
 mod stability;
+mod window;

@@ -165,6 +165,51 @@ fn app_plays_pauses_and_single_steps() {
 }
 
 #[test]
+fn a_passed_deadline_stops_play_but_not_single_steps_and_the_lab_run_stays_open_at_its_end() {
+    // The lab's frame budget: a deadline already passed lets a playing tick take no step; steps
+    // asked for one by one are still taken; with exit_when_finished off the app sends no
+    // AppExit when the run ends (the window stays open on the last state).
+    let scene = Scene::load(&root().join("scenes/fig4_5_normal.ron")).unwrap();
+    let out = out_dir("app-deadline");
+    let mut app = headless_app(&scene, &out, 1, false).unwrap();
+    shearlab::app::runner::finish_plugins(&mut app);
+    let step = |app: &bevy::app::App| app.world().resource::<DemStatus>().step;
+    {
+        let mut c = app.world_mut().resource_mut::<DemControl>();
+        c.deadline = Some(std::time::Instant::now());
+        c.exit_when_finished = false;
+    }
+    for _ in 0..5 {
+        app.update();
+    }
+    assert_eq!(step(&app), 0, "no step after the deadline");
+    {
+        let mut c = app.world_mut().resource_mut::<DemControl>();
+        c.paused = true;
+        c.single_steps = 3;
+    }
+    app.update();
+    assert_eq!(step(&app), 3, "single steps ignore the deadline");
+    {
+        let mut c = app.world_mut().resource_mut::<DemControl>();
+        c.paused = false;
+        c.deadline = None;
+    }
+    let mut exited = false;
+    for _ in 0..10_000 {
+        app.update();
+        exited |= app.should_exit().is_some();
+        if app.world().resource::<DemStatus>().finished {
+            break;
+        }
+    }
+    app.update();
+    exited |= app.should_exit().is_some();
+    assert!(app.world().resource::<DemStatus>().finished);
+    assert!(!exited, "the lab's run does not exit the app at its end");
+}
+
+#[test]
 fn a_thread_count_beyond_the_bound_is_refused() {
     // issue #16: `--threads 100000` started that many threads and seemed to hang.
     let scene = Scene::load(&root().join("scenes/hertz_impact.ron")).unwrap();

@@ -1,0 +1,584 @@
+//! The interactive lab: a Bevy window over the same [`DemPlugin`] the headless runner uses.
+//!
+//! The DEM runs in `FixedUpdate` exactly as headless (the lab adds a wall-clock deadline per
+//! frame, [`FrameBudget`]); everything here only reads the state after
+//! `DemSystems::WriteBack`, except the queued edits ([`crate::app::edits`]), which the DEM
+//! applies itself in `DemSystems::SyncIn`.
+//!
+//! | schedule | system | what it does |
+//! |---|---|---|
+//! | `First` | `start_frame` | sets this frame's physics deadline from the last frame's timings |
+//! | `Update` | `handle_actions` | load a scene, reset, open a replay (exclusive: swaps the run's resources) |
+//! | `Update` | [`view::sync_grains`] | one entity per particle: transform and colour bin |
+//! | `Update` | [`view::draw_overlays`] | gizmo lines: walls, bonds, breaks, contact forces, membrane, REV |
+//! | `Update` | [`view::orbit_camera`], [`view::pick_on_click`] | camera and the inspector's ray cast |
+//! | `Update` | `follow_run` | the reference state, the plot history, the background REV field |
+//! | `EguiPrimaryContextPass` | [`panels::draw_panels`] | controls, status, colour bar, inspector, plots |
+//!
+//! Modules: [`fields`] (colouring), [`inspect`] (picking and the REV), [`view`] (the 3-D
+//! world), [`panels`] (egui), [`selftest`] (the scripted run the window test drives).
+
+pub mod fields;
+pub mod inspect;
+pub mod panels;
+pub mod selftest;
+pub mod view;
+
+use std::path::{Path, PathBuf};
+use std::sync::mpsc;
+use std::time::{Duration, Instant};
+
+use bevy::prelude::*;
+use bevy::window::{PresentMode, WindowResolution};
+
+use crate::analysis::homogenisation::field::{RevRow, rev_field};
+use crate::analysis::specimen_band::{BandScore, analyse_specimen_band, specimen_of};
+use crate::io::experiment_files::EXPERIMENT_BOUNDARY_D50;
+use crate::app::runner::{DemClock, DemControl, DemExperiment, DemPlugin, DemRun, DemSimulation, DemStatus, DemSystems};
+use crate::dem::SimState;
+use crate::io::chart::ColourRange;
+use crate::io::run_files::state_step;
+use crate::io::scene::Scene;
+use crate::lab::experiment::Measurement;
+use fields::{Binned, FieldReference, GrainField};
+use inspect::Inspection;
+
+/// How the lab starts.
+#[derive(Debug, Clone)]
+pub struct LabOptions {
+    /// The scene opened first.
+    pub scene: PathBuf,
+    /// Where the picker looks for scenes.
+    pub scenes_dir: PathBuf,
+    /// Runs write into `out_root/<scene name>/`.
+    pub out_root: PathBuf,
+    pub threads: usize,
+    /// Open this run folder (with `states/`) for replay instead of running the scene.
+    pub replay: Option<PathBuf>,
+    /// Run the scripted self-test and write its screenshots and report here, then exit.
+    pub self_test: Option<PathBuf>,
+}
+
+/// The default scene of `shearlab lab`: the reduced unbonded biaxial test.
+pub const DEFAULT_SCENE: &str = "scenes/biaxial_unbonded_small.ron";
+
+/// Share of each frame the physics may take while playing, at speed 1.
+pub const PHYSICS_SHARE: f64 = 0.7;
+
+/// The wall-clock budget of the physics in a frame: the physics gets `share` of the frame,
+/// the rest (render, UI) takes what it took last frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FrameBudget {
+    pub share: f64,
+    /// Seconds the last frame took outside the physics (render, UI, overlays).
+    pub other: f64,
+}
+
+impl FrameBudget {
+    /// Bounds of the budget: at least 2 ms of physics a frame (a slow renderer still advances
+    /// the run), at most 100 ms (the window answers within a tenth of a second).
+    pub const MIN: f64 = 2e-3;
+    pub const MAX: f64 = 0.1;
+
+    /// Physics seconds for the next frame: share/(1 − share) × the rest of the last frame.
+    pub fn physics(&self) -> f64 {
+        let s = self.share.clamp(0.05, 0.95);
+        (s / (1.0 - s) * self.other).clamp(Self::MIN, Self::MAX)
+    }
+}
+
+/// One row of the live plots (SI).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PlotRow {
+    pub time: f64,
+    pub measurement: Option<Measurement>,
+    pub kinetic: f64,
+    pub elastic: f64,
+    pub friction: f64,
+    pub damping: f64,
+    pub residual: f64,
+    pub broken: usize,
+}
+
+/// What the user asked for that swaps the run.
+#[derive(Debug, Clone, PartialEq)]
+pub enum LabAction {
+    Load(PathBuf),
+    Reset,
+    Replay(PathBuf),
+    /// Show saved state `k` of the replay.
+    Seek(usize),
+}
+
+/// A run folder opened for replay: its saved states, in step order.
+#[derive(Debug, Clone)]
+pub struct Replay {
+    pub dir: PathBuf,
+    pub states: Vec<(u64, PathBuf)>,
+    pub current: usize,
+}
+
+impl Replay {
+    /// Lists `dir/states/state_<step>.json`; an error names the folder when there are none.
+    pub fn open(dir: &Path) -> Result<Replay, String> {
+        let sd = dir.join("states");
+        let entries = std::fs::read_dir(&sd).map_err(|e| format!("{}: {e} (a run made with --save-states K has one)", sd.display()))?;
+        let mut states: Vec<(u64, PathBuf)> = entries
+            .filter_map(|e| e.ok())
+            .filter_map(|e| state_step(&e.file_name().to_string_lossy()).map(|s| (s, e.path())))
+            .collect();
+        states.sort();
+        if states.is_empty() {
+            return Err(format!("{}: no saved states (state_<step>.json)", sd.display()));
+        }
+        Ok(Replay { dir: dir.into(), states, current: 0 })
+    }
+}
+
+/// A computation on a worker thread from copies of the states (the frame thread never waits
+/// for it), and its last result with the step it belongs to.
+pub struct Job<T> {
+    pending: Option<std::sync::Mutex<mpsc::Receiver<(u64, T)>>>,
+    pub last: Option<(u64, T)>,
+    started: Option<Instant>,
+}
+
+impl<T> Default for Job<T> {
+    fn default() -> Self {
+        Self { pending: None, last: None, started: None }
+    }
+}
+
+impl<T: Send + 'static> Job<T> {
+    pub fn is_running(&self) -> bool {
+        self.pending.is_some()
+    }
+
+    /// Takes a finished result; true when one arrived.
+    pub fn poll(&mut self) -> bool {
+        let done = self.pending.as_ref().and_then(|rx| rx.lock().expect("not poisoned").try_recv().ok());
+        if let Some(d) = done {
+            self.last = Some(d);
+            self.pending = None;
+            return true;
+        }
+        false
+    }
+
+    /// Starts `work` for `step` unless one is running, the last result is of `step`, or the
+    /// last start is less than `every` ago.
+    pub fn start_if_due(&mut self, step: u64, every: Duration, work: impl FnOnce() -> T + Send + 'static) {
+        let stale = self.last.as_ref().is_none_or(|(s, _)| *s != step);
+        let due = self.started.is_none_or(|t| t.elapsed() >= every);
+        if self.pending.is_none() && stale && due {
+            let (tx, rx) = mpsc::channel();
+            std::thread::spawn(move || {
+                let _ = tx.send((step, work()));
+            });
+            self.pending = Some(std::sync::Mutex::new(rx));
+            self.started = Some(Instant::now());
+        }
+    }
+
+    /// Forgets the last result and lets the next start happen at once.
+    pub fn invalidate(&mut self) {
+        self.last = None;
+        self.started = None;
+    }
+}
+
+/// Wall-clock interval between two refreshes of a background field while a run plays.
+pub const REFRESH_EVERY: Duration = Duration::from_secs(2);
+
+/// The live band: plane, width, profile and polarisation, from the detector `band.json`
+/// uses ([`analyse_specimen_band`], the experiments' default marker and boundary layer).
+pub type LiveBand = Result<crate::analysis::band::BandReport, String>;
+
+/// What colours the grains.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Colouring {
+    Field(GrainField),
+    /// A norm of HOMOGENISATION.md §6 (a column of the REV field) at the lab's d_R/d50.
+    RevNorm(&'static str),
+}
+
+/// The lab's own state: what is shown and how.
+#[derive(Resource)]
+pub struct Lab {
+    pub options: LabOptions,
+    pub scene_path: PathBuf,
+    pub scenes: Vec<PathBuf>,
+    pub colouring: Colouring,
+    /// Auto (robust percentiles) or fixed ends.
+    pub range: ColourRange,
+    pub binned: Binned,
+    pub show_bonds: bool,
+    pub show_contacts: bool,
+    pub show_membrane: bool,
+    pub show_walls: bool,
+    /// Show only grains with |y − centre| < half (m): a slab through a cylinder or a
+    /// plane-strain specimen.
+    pub clip: Option<(f64, f64)>,
+    /// Reference of the fields: the start of loading once it has begun, else the first state.
+    pub reference: FieldReference,
+    /// The whole state at the reference (the REV kinematics need it).
+    pub reference_state: SimState,
+    pub inspection: Option<Inspection>,
+    /// Pinned REVs: grain and the history of (time, norm row).
+    pub pinned: Vec<(usize, Vec<(f64, RevRow)>)>,
+    /// d_R / d50 of the inspector and the REV-norm colouring.
+    pub rev_size_d50: f64,
+    pub history: Vec<PlotRow>,
+    pub last_history_step: Option<u64>,
+    pub budget: FrameBudget,
+    /// Physics seconds and steps of the last frame, and frames per second (smoothed).
+    pub physics_seconds: f64,
+    pub steps_per_second: f64,
+    pub fps: f64,
+    frame_start: Option<Instant>,
+    step_at_frame_start: u64,
+    pub pending: Vec<LabAction>,
+    /// The last failure of an action (a scene that does not load, a replay without states).
+    pub message: Option<String>,
+    pub replay: Option<Replay>,
+    /// The REV-norm field of the colouring.
+    pub rev_job: Job<Vec<RevRow>>,
+    /// The live band, while loading (or on a replayed state).
+    pub band_job: Job<LiveBand>,
+    /// Recolour and re-draw the grains even if the step did not change.
+    pub dirty: bool,
+}
+
+impl Lab {
+    fn new(options: LabOptions, st: &SimState) -> Self {
+        let scenes = list_scenes(&options.scenes_dir);
+        Lab {
+            scene_path: options.scene.clone(),
+            options,
+            scenes,
+            colouring: Colouring::Field(GrainField::Rotation),
+            range: ColourRange::ROBUST,
+            binned: Binned { span: None, clipped: false, bins: vec![] },
+            show_bonds: true,
+            show_contacts: false,
+            show_membrane: true,
+            show_walls: true,
+            clip: None,
+            reference: FieldReference::of(st),
+            reference_state: st.clone(),
+            inspection: None,
+            pinned: vec![],
+            rev_size_d50: 2.5,
+            history: vec![],
+            last_history_step: None,
+            budget: FrameBudget { share: PHYSICS_SHARE, other: 1.0 / 60.0 },
+            physics_seconds: 0.0,
+            steps_per_second: 0.0,
+            fps: 0.0,
+            frame_start: None,
+            step_at_frame_start: 0,
+            pending: vec![],
+            message: None,
+            replay: None,
+            rev_job: Job::default(),
+            band_job: Job::default(),
+            dirty: true,
+        }
+    }
+
+    /// Forgets what belonged to the previous run.
+    fn restart(&mut self, st: &SimState) {
+        self.reference = FieldReference::of(st);
+        self.reference_state = st.clone();
+        self.inspection = None;
+        self.pinned.clear();
+        self.history.clear();
+        self.last_history_step = None;
+        self.rev_job = Job::default();
+        self.band_job = Job::default();
+        self.dirty = true;
+    }
+}
+
+/// The scenes of `dir`, sorted.
+pub fn list_scenes(dir: &Path) -> Vec<PathBuf> {
+    let mut v: Vec<PathBuf> = std::fs::read_dir(dir)
+        .map(|d| d.filter_map(|e| e.ok()).map(|e| e.path()).filter(|p| p.extension().is_some_and(|x| x == "ron")).collect())
+        .unwrap_or_default();
+    v.sort();
+    v
+}
+
+/// The output folder of a lab run of `scene`.
+pub fn run_dir(out_root: &Path, scene: &Path) -> PathBuf {
+    out_root.join(scene.file_stem().map_or_else(|| "scene".into(), |s| s.to_string_lossy().into_owned()))
+}
+
+/// Builds the run of `scene` for the lab (paused, no exit at the end).
+fn lab_run(scene_path: &Path, out_root: &Path, threads: usize) -> Result<(DemRun, Scene), String> {
+    let scene = Scene::load(scene_path).map_err(|e| e.to_string())?;
+    let out = run_dir(out_root, scene_path);
+    let run = DemRun::new(&scene, &out, threads, false).map_err(|e| e.to_string())?;
+    Ok((run, scene))
+}
+
+/// Opens the lab window and runs until it is closed (or the self-test ends).
+pub fn run_lab(options: LabOptions) -> Result<(), String> {
+    let (run, _) = lab_run(&options.scene, &options.out_root, options.threads)?;
+    let self_test = options.self_test.clone();
+    let mut app = App::new();
+    app.add_plugins(DefaultPlugins.set(WindowPlugin {
+        primary_window: Some(Window {
+            title: "shearlab".into(),
+            resolution: WindowResolution::new(1280, 800),
+            // Frames as fast as the renderer allows: the frame budget, not vsync, paces the run.
+            present_mode: PresentMode::AutoNoVsync,
+            ..default()
+        }),
+        ..default()
+    }))
+    .add_plugins(bevy_egui::EguiPlugin::default())
+    .insert_resource(ClearColor(Color::srgb(0.09, 0.09, 0.1)))
+    // FixedUpdate ticks at 120 Hz, at most a frame's worth of catching up: the deadline, not
+    // the tick count, bounds the physics of a frame.
+    .insert_resource(Time::<Fixed>::from_hz(120.0))
+    .add_plugins(DemPlugin);
+    run.insert_into(app.world_mut());
+    {
+        let world = app.world_mut();
+        world.resource_mut::<Time<Virtual>>().set_max_delta(Duration::from_secs_f64(1.0 / 30.0));
+        let mut control = world.resource_mut::<DemControl>();
+        control.exit_when_finished = false;
+        control.paused = self_test.is_none();
+    }
+    let st = app.world().resource::<DemSimulation>().0.state.clone();
+    let mut lab = Lab::new(options.clone(), &st);
+    if let Some(dir) = &options.replay {
+        lab.pending.push(LabAction::Replay(dir.clone()));
+    }
+    app.insert_resource(lab)
+        .add_systems(First, start_frame)
+        .add_systems(Startup, view::setup)
+        .add_systems(
+            Update,
+            (
+                handle_actions,
+                follow_run,
+                view::sync_grains,
+                view::draw_overlays,
+                view::orbit_camera,
+                view::pick_on_click,
+            )
+                .chain()
+                .after(DemSystems::Output),
+        )
+        .add_systems(bevy_egui::EguiPrimaryContextPass, panels::draw_panels);
+    view::add_gizmo_groups(&mut app);
+    if let Some(dir) = self_test {
+        selftest::add(&mut app, dir);
+    }
+    match app.run() {
+        AppExit::Success => Ok(()),
+        AppExit::Error(code) => Err(format!("the lab exited with code {code}")),
+    }
+}
+
+/// Sets the physics deadline of this frame from the last frame's timings.
+fn start_frame(mut lab: ResMut<Lab>, mut control: ResMut<DemControl>, sim: Res<DemSimulation>) {
+    let now = Instant::now();
+    if let Some(start) = lab.frame_start {
+        let frame = now.duration_since(start).as_secs_f64();
+        let physics = lab.physics_seconds.min(frame);
+        lab.budget.other = (frame - physics).max(1e-4);
+        let steps = sim.0.state.step.saturating_sub(lab.step_at_frame_start) as f64;
+        let a = 0.1;
+        lab.fps = if lab.fps == 0.0 { 1.0 / frame } else { (1.0 - a) * lab.fps + a / frame };
+        let rate = steps / frame.max(1e-9);
+        lab.steps_per_second = if lab.steps_per_second == 0.0 { rate } else { (1.0 - a) * lab.steps_per_second + a * rate };
+    }
+    let budget = lab.budget.physics();
+    lab.physics_seconds = if control.paused { 0.0 } else { budget };
+    lab.frame_start = Some(now);
+    lab.step_at_frame_start = sim.0.state.step;
+    control.deadline = Some(now + Duration::from_secs_f64(budget));
+}
+
+/// Swaps the run for a new scene, a reset or a replayed state (exclusive: it replaces the
+/// DEM's resources).
+fn handle_actions(world: &mut World) {
+    let actions = std::mem::take(&mut world.resource_mut::<Lab>().pending);
+    for action in actions {
+        let (out_root, threads, current) = {
+            let lab = world.resource::<Lab>();
+            (lab.options.out_root.clone(), lab.options.threads, lab.scene_path.clone())
+        };
+        // Ok(Some(reference)): a new run or replay, whose fields start afresh from `reference`;
+        // Ok(None): a seek, which keeps the replay's reference.
+        let result: Result<Option<SimState>, String> = match &action {
+            LabAction::Load(_) | LabAction::Reset => {
+                let path = match &action {
+                    LabAction::Load(p) => p.clone(),
+                    _ => current,
+                };
+                lab_run(&path, &out_root, threads).map(|(run, _)| {
+                    run.insert_into(world);
+                    {
+                        let mut lab = world.resource_mut::<Lab>();
+                        lab.scene_path = path;
+                        lab.replay = None;
+                    }
+                    Some(world.resource::<DemSimulation>().0.state.clone())
+                })
+            }
+            LabAction::Replay(dir) => Replay::open(dir).and_then(|r| {
+                let last = r.states.len() - 1;
+                let reference = replay_reference(&r)?;
+                world.resource_mut::<Lab>().replay = Some(r);
+                seek(world, last)?;
+                Ok(Some(reference))
+            }),
+            LabAction::Seek(k) => seek(world, *k).map(|()| None),
+        };
+        match result {
+            Ok(reference) => {
+                let mut lab = world.resource_mut::<Lab>();
+                if let Some(st) = reference {
+                    lab.restart(&st);
+                }
+                lab.message = None;
+                lab.dirty = true;
+                lab.band_job.invalidate();
+                lab.rev_job.invalidate();
+            }
+            Err(e) => world.resource_mut::<Lab>().message = Some(e),
+        }
+    }
+}
+
+/// The reference state of a replay: the start of loading (experiment.json's
+/// `load_start_step`, as `shearlab homogenise` takes it) if that state was saved, else the
+/// first saved state.
+fn replay_reference(r: &Replay) -> Result<SimState, String> {
+    let (step, _) = crate::io::study_files::reference_step(&r.dir, None).map_err(|e| e.to_string())?;
+    let step = if r.states.iter().any(|(s, _)| *s == step) { step } else { r.states[0].0 };
+    crate::io::study_files::load_state(&r.dir, step).map_err(|e| e.to_string())
+}
+
+/// Shows saved state `k` of the replay: the simulation is rebuilt from it and held paused.
+fn seek(world: &mut World, k: usize) -> Result<(), String> {
+    let (dir, step, path, threads) = {
+        let lab = world.resource::<Lab>();
+        let r = lab.replay.as_ref().ok_or("no replay is open")?;
+        let (step, path) = r.states.get(k).ok_or_else(|| format!("no saved state {k} (the replay has {})", r.states.len()))?;
+        (r.dir.clone(), *step, path.clone(), lab.options.threads)
+    };
+    let st = crate::io::study_files::load_state(&dir, step).map_err(|e| e.to_string())?;
+    let sim = crate::dem::Simulation::new(st, threads).map_err(|e| format!("{}: {e}", path.display()))?;
+    world.resource_mut::<DemSimulation>().0 = sim;
+    world.resource_mut::<DemControl>().paused = true;
+    // A replayed state is not a step of the scene's run: nothing may step it or write it as
+    // an output row of that run.
+    world.resource_mut::<DemStatus>().finished = true;
+    if let Some(r) = world.resource_mut::<Lab>().replay.as_mut() {
+        r.current = k;
+    }
+    Ok(())
+}
+
+/// The reference at the start of loading, the plot history at each output row, the pinned
+/// REVs, and the background REV field.
+fn follow_run(
+    mut lab: ResMut<Lab>,
+    sim: Res<DemSimulation>,
+    clock: Res<DemClock>,
+    status: Res<DemStatus>,
+    experiment: Option<Res<DemExperiment>>,
+) {
+    let st = &sim.0.state;
+    if let Some(exp) = experiment.as_ref()
+        && let Some(load) = exp.0.load_start_step()
+        && lab.reference.step != load
+        && st.step >= load
+        && lab.replay.is_none()
+    {
+        lab.reference = FieldReference::of(st);
+        lab.reference_state = st.clone();
+        lab.dirty = true;
+    }
+    if clock.last_output_step != lab.last_history_step && lab.replay.is_none() {
+        lab.last_history_step = clock.last_output_step;
+        let e = &st.energy;
+        lab.history.push(PlotRow {
+            time: st.time,
+            measurement: experiment.as_ref().map(|x| x.0.last()),
+            kinetic: e.kinetic,
+            elastic: e.elastic,
+            friction: e.friction,
+            damping: e.damping,
+            residual: e.balance_residual(),
+            broken: st.bonds.broken.len(),
+        });
+        // Pinned REVs follow the output rows.
+        let size = lab.rev_size_d50;
+        let reference = lab.reference_state.clone();
+        for (g, hist) in &mut lab.pinned {
+            let ins = inspect::inspect(&reference, st, *g, size);
+            hist.push((st.time, ins.row));
+        }
+    }
+    let _ = status;
+    // The REV-norm colouring and the live band: computed on worker threads from copies of
+    // the states, refreshed every REFRESH_EVERY while the state changes.
+    if lab.rev_job.poll() | lab.band_job.poll() {
+        lab.dirty = true;
+    }
+    if let Colouring::RevNorm(_) = lab.colouring {
+        let (reference, current) = (lab.reference_state.clone(), st.clone());
+        let d_r = lab.rev_size_d50 * crate::analysis::homogenisation::d50(&current);
+        lab.rev_job.start_if_due(st.step, REFRESH_EVERY, move || rev_field(&reference, &current, d_r));
+    }
+    let loading = experiment.as_ref().is_some_and(|e| e.0.load_start_step().is_some_and(|l| st.step > l));
+    if (loading || lab.replay.is_some()) && lab.reference.step < st.step {
+        let (reference, current) = (lab.reference_state.clone(), st.clone());
+        lab.band_job.start_if_due(st.step, REFRESH_EVERY, move || live_band(&reference, &current));
+    }
+}
+
+/// The band of `current` since `reference`, as `band.json` finds it.
+pub fn live_band(reference: &SimState, current: &SimState) -> LiveBand {
+    let (material, plane_strain) = specimen_of(reference, current);
+    analyse_specimen_band(reference, current, material, plane_strain, BandScore::Auto, EXPERIMENT_BOUNDARY_D50).map(|b| b.report)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_physics_gets_its_share_of_the_frame_within_bounds() {
+        // 70 % of the frame: 7/3 of what the rest took.
+        let b = FrameBudget { share: 0.7, other: 0.01 };
+        assert!((b.physics() - 0.01 * 7.0 / 3.0).abs() < 1e-12);
+        // A fast renderer still leaves the physics 2 ms, a very slow one at most 100 ms.
+        assert_eq!(FrameBudget { share: 0.7, other: 1e-5 }.physics(), FrameBudget::MIN);
+        assert_eq!(FrameBudget { share: 0.7, other: 1.0 }.physics(), FrameBudget::MAX);
+    }
+
+    #[test]
+    fn a_replay_lists_saved_states_in_step_order_and_a_folder_without_says_so() {
+        let dir = std::env::temp_dir().join(format!("shearlab_replay_{}", std::process::id()));
+        let states = dir.join("states");
+        std::fs::create_dir_all(&states).expect("temp dir");
+        for step in [200u64, 10, 3000] {
+            std::fs::write(crate::io::run_files::state_file(&dir, step), "{}").expect("write");
+        }
+        let r = Replay::open(&dir).expect("states");
+        assert_eq!(r.states.iter().map(|s| s.0).collect::<Vec<_>>(), vec![10, 200, 3000]);
+        let empty = std::env::temp_dir().join(format!("shearlab_replay_empty_{}", std::process::id()));
+        std::fs::create_dir_all(&empty).expect("temp dir");
+        let e = Replay::open(&empty).expect_err("no states folder");
+        assert!(e.contains("--save-states"), "{e}");
+        let _ = std::fs::remove_dir_all(&dir);
+        let _ = std::fs::remove_dir_all(&empty);
+    }
+}
