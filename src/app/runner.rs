@@ -104,6 +104,8 @@ pub struct DemStatus {
     /// J.
     pub kinetic_energy: f64,
     pub contacts: usize,
+    /// Wall-clock seconds spent stepping so far (the physics' share of a window's frames).
+    pub step_seconds: f64,
     pub finished: bool,
     pub error: Option<String>,
     /// The summary, once finished.
@@ -200,6 +202,7 @@ fn advance_simulation(
         return;
     }
     let sim = &mut sim.0;
+    let started = Instant::now();
     for k in 0..clock.budget {
         if clock.due(sim) || clock.at_end(sim) {
             break;
@@ -230,6 +233,7 @@ fn advance_simulation(
             }
         }
     }
+    status.step_seconds += started.elapsed().as_secs_f64();
 }
 
 fn publish_status(sim: Res<DemSimulation>, mut status: ResMut<DemStatus>) {

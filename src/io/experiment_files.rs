@@ -129,6 +129,35 @@ impl ExperimentSummary {
     }
 }
 
+/// One row of `experiment.csv` as read back (SI; the columns the lab's replay plots).
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+pub struct ExperimentCsvRow {
+    /// s.
+    pub t: f64,
+    pub step: u64,
+    /// The stage's name ([`StageKind::name`]) or `done`.
+    pub stage: String,
+    pub axial_strain: f64,
+    pub axial_stress: f64,
+    pub lateral_stress: f64,
+    pub volumetric_strain: f64,
+    pub broken_percent: f64,
+    pub friction_energy: f64,
+    pub damping_energy: f64,
+    pub kinetic_energy: f64,
+    pub elastic_energy: f64,
+    pub inertial_number: f64,
+    pub coordination: f64,
+}
+
+/// Reads `dir/experiment.csv` back (the other columns are ignored); an error names the file
+/// and the row.
+pub fn read_experiment_rows(dir: &Path) -> Result<Vec<ExperimentCsvRow>, String> {
+    let path = dir.join("experiment.csv");
+    let mut r = csv::Reader::from_path(&path).map_err(|e| format!("{}: {e}", path.display()))?;
+    r.deserialize().map(|row| row.map_err(|e| format!("{}: {e}", path.display()))).collect()
+}
+
 /// The files of one experiment run in its run directory.
 pub struct ExperimentFiles {
     dir: PathBuf,

@@ -34,7 +34,7 @@ impl Shot {
     fn read(path: &Path) -> Shot {
         let decoder = png::Decoder::new(std::io::BufReader::new(std::fs::File::open(path).expect("the screenshot exists")));
         let mut reader = decoder.read_info().expect("a PNG");
-        let mut buf = vec![0; reader.output_buffer_size().expect("a size")];
+        let mut buf = vec![0; reader.output_buffer_size()];
         let info = reader.next_frame(&mut buf).expect("one frame");
         assert_eq!(info.color_type, png::ColorType::Rgb, "the lab writes RGB screenshots");
         buf.truncate(info.buffer_size());

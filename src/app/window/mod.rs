@@ -33,13 +33,13 @@ use bevy::window::{PresentMode, WindowResolution};
 
 use crate::analysis::homogenisation::field::{RevRow, rev_field};
 use crate::analysis::specimen_band::{BandScore, analyse_specimen_band, specimen_of};
-use crate::io::experiment_files::EXPERIMENT_BOUNDARY_D50;
+use crate::io::experiment_files::{EXPERIMENT_BOUNDARY_D50, ExperimentCsvRow, read_experiment_rows};
 use crate::app::runner::{DemClock, DemControl, DemExperiment, DemPlugin, DemRun, DemSimulation, DemStatus, DemSystems};
 use crate::dem::SimState;
 use crate::io::chart::ColourRange;
 use crate::io::run_files::state_step;
 use crate::io::scene::Scene;
-use crate::lab::experiment::Measurement;
+use crate::lab::experiment::{Measurement, StageKind};
 use fields::{Binned, FieldReference, GrainField};
 use inspect::Inspection;
 
@@ -91,6 +91,9 @@ impl FrameBudget {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct PlotRow {
     pub time: f64,
+    /// Whether the row is of the loading stage (or after it): the stress–strain plots show
+    /// only these (the preparation's inflation pressure would flatten them).
+    pub loading: bool,
     pub measurement: Option<Measurement>,
     pub kinetic: f64,
     pub elastic: f64,
@@ -98,6 +101,32 @@ pub struct PlotRow {
     pub damping: f64,
     pub residual: f64,
     pub broken: usize,
+}
+
+impl PlotRow {
+    /// A row of a replayed run's `experiment.csv`.
+    pub fn from_csv(r: &ExperimentCsvRow) -> Self {
+        PlotRow {
+            time: r.t,
+            loading: r.stage == StageKind::Load.name() || r.stage == "done",
+            measurement: Some(Measurement {
+                axial_strain: r.axial_strain,
+                axial_stress: r.axial_stress,
+                lateral_stress: r.lateral_stress,
+                volumetric_strain: r.volumetric_strain,
+                broken_percent: r.broken_percent,
+                inertial_number: r.inertial_number,
+                coordination: r.coordination,
+                ..Measurement::default()
+            }),
+            kinetic: r.kinetic_energy,
+            elastic: r.elastic_energy,
+            friction: r.friction_energy,
+            damping: r.damping_energy,
+            residual: f64::NAN,
+            broken: 0,
+        }
+    }
 }
 
 /// What the user asked for that swaps the run.
@@ -444,6 +473,12 @@ fn handle_actions(world: &mut World) {
                 let mut lab = world.resource_mut::<Lab>();
                 if let Some(st) = reference {
                     lab.restart(&st);
+                    // A replay's plots are its experiment.csv (absent for a scene without stages).
+                    if let LabAction::Replay(dir) = &action
+                        && let Ok(rows) = read_experiment_rows(dir)
+                    {
+                        lab.history = rows.iter().map(PlotRow::from_csv).collect();
+                    }
                 }
                 lab.message = None;
                 lab.dirty = true;
@@ -508,8 +543,10 @@ fn follow_run(
     if clock.last_output_step != lab.last_history_step && lab.replay.is_none() {
         lab.last_history_step = clock.last_output_step;
         let e = &st.energy;
+        let loading = experiment.as_ref().is_some_and(|x| x.0.load_start_step().is_some_and(|l| st.step >= l));
         lab.history.push(PlotRow {
             time: st.time,
+            loading,
             measurement: experiment.as_ref().map(|x| x.0.last()),
             kinetic: e.kinetic,
             elastic: e.elastic,

@@ -254,6 +254,7 @@ fn status_section(
     experiment: Option<&DemExperiment>,
 ) {
     let st = &sim.0.state;
+    let experiment = if lab.replay.is_some() { None } else { experiment };
     if let Some(e) = experiment {
         let stage = e.0.stage();
         let name = stage.map_or("done", |s| s.kind().name());
@@ -279,7 +280,9 @@ fn status_section(
         row("step", status.step.to_string());
         row("time", format!("{:.4e} s", st.time));
         row("particles", n.to_string());
-        row("particle-steps/s", format!("{:.3e}", lab.steps_per_second * n as f64));
+        if lab.replay.is_none() {
+            row("particle-steps/s", format!("{:.3e}", lab.steps_per_second * n as f64));
+        }
         row("frames/s", format!("{:.1}", lab.fps));
         row("Δt / critical", format!("{:.3e} / {:.3e} s", st.dt, critical));
         row("kinetic energy", format!("{:.3e} J", st.energy.kinetic));
@@ -597,10 +600,10 @@ fn plots(ui: &mut egui::Ui, lab: &Lab) {
     let series = |f: &dyn Fn(&super::PlotRow) -> Option<[f64; 2]>| -> PlotPoints<'static> { PlotPoints::from(h.iter().filter_map(f).collect::<Vec<_>>()) };
     ui.horizontal(|ui| {
         Plot::new("stress_strain").width(width).height(height).x_axis_label("ε_a [%]").y_axis_label("σ_a [MPa]").show(ui, |p| {
-            p.line(Line::new("axial stress", series(&|r| r.measurement.map(|m| [m.axial_strain * 100.0, m.axial_stress * 1e-6]))));
+            p.line(Line::new("axial stress", series(&|r| r.measurement.filter(|_| r.loading).map(|m| [m.axial_strain * 100.0, m.axial_stress * 1e-6]))));
         });
         Plot::new("volumetric").width(width).height(height).x_axis_label("ε_a [%]").y_axis_label("ε_v [%]").show(ui, |p| {
-            p.line(Line::new("volumetric strain", series(&|r| r.measurement.map(|m| [m.axial_strain * 100.0, m.volumetric_strain * 100.0]))));
+            p.line(Line::new("volumetric strain", series(&|r| r.measurement.filter(|_| r.loading).map(|m| [m.axial_strain * 100.0, m.volumetric_strain * 100.0]))));
         });
         Plot::new("energies").width(width).height(height).legend(legend()).x_axis_label("t [s]").y_axis_label("J").show(ui, |p| {
             p.line(Line::new("kinetic", series(&|r| Some([r.time, r.kinetic]))));
@@ -610,7 +613,7 @@ fn plots(ui: &mut egui::Ui, lab: &Lab) {
             p.line(Line::new("residual", series(&|r| Some([r.time, r.residual]))));
         });
         Plot::new("bonds_coordination").width(width).height(height).legend(legend()).x_axis_label("t [s]").show(ui, |p| {
-            p.line(Line::new("broken bonds", series(&|r| Some([r.time, r.broken as f64]))));
+            p.line(Line::new("broken bonds [%]", series(&|r| Some([r.time, r.measurement.map_or(r.broken as f64, |m| m.broken_percent)]))));
             p.line(Line::new("coordination", series(&|r| r.measurement.map(|m| [r.time, m.coordination]))));
         });
     });

@@ -17,7 +17,7 @@ use serde::Serialize;
 
 use super::Lab;
 use super::view::{Grain, ViewFrame};
-use crate::app::runner::{DemControl, DemSimulation};
+use crate::app::runner::{DemControl, DemSimulation, DemStatus};
 use crate::io::atomic::write_atomic;
 
 /// Frames the self-test plays before it clicks, unless `SHEARLAB_SELFTEST_FRAMES` says more
@@ -40,8 +40,10 @@ struct SelfTest {
     play_frames: u32,
     frames: u32,
     phase: Phase,
-    started: Option<(Instant, u64)>,
-    played: Option<(f64, u64)>,
+    /// Wall clock, step and physics seconds at the start of play.
+    started: Option<(Instant, u64, f64)>,
+    /// Wall seconds, steps and physics seconds of the play.
+    played: Option<(f64, u64, f64)>,
     saved: Arc<Mutex<Option<Result<PathBuf, String>>>>,
     clicked_at: Option<Vec2>,
 }
@@ -57,6 +59,10 @@ struct Report {
     fps: f64,
     steps_per_second: f64,
     particle_steps_per_second: f64,
+    /// Particle-steps per second of the time the physics ran (compare with headless).
+    physics_particle_steps_per_second: f64,
+    /// The physics' share of the played wall time.
+    physics_share: f64,
     steps: u64,
     clicked_at: Option<[f32; 2]>,
     inspected_grain: Option<usize>,
@@ -112,6 +118,7 @@ fn drive(
     mut commands: Commands,
     mut test: ResMut<SelfTest>,
     mut control: ResMut<DemControl>,
+    status: Res<DemStatus>,
     lab: Res<Lab>,
     sim: Res<DemSimulation>,
     frame: Res<ViewFrame>,
@@ -127,12 +134,12 @@ fn drive(
     match test.phase {
         Phase::Play => {
             if test.started.is_none() {
-                test.started = Some((Instant::now(), st.step));
+                test.started = Some((Instant::now(), st.step, status.step_seconds));
                 control.paused = false;
             }
             if test.frames >= test.play_frames {
-                let (t0, s0) = test.started.expect("set above");
-                test.played = Some((t0.elapsed().as_secs_f64(), st.step - s0));
+                let (t0, s0, p0) = test.started.expect("set above");
+                test.played = Some((t0.elapsed().as_secs_f64(), st.step - s0, status.step_seconds - p0));
                 control.paused = true;
                 test.phase = Phase::Click;
             }
@@ -171,7 +178,7 @@ fn drive(
                 test.phase = Phase::Saving(k + 1);
                 return;
             }
-            let (secs, steps) = test.played.unwrap_or((f64::NAN, 0));
+            let (secs, steps, physics) = test.played.unwrap_or((f64::NAN, 0, f64::NAN));
             let ins = lab.inspection.as_ref();
             let report = Report {
                 scene: lab.scene_path.display().to_string(),
@@ -181,6 +188,8 @@ fn drive(
                 fps: test.play_frames as f64 / secs,
                 steps_per_second: steps as f64 / secs,
                 particle_steps_per_second: steps as f64 * st.particles.len() as f64 / secs,
+                physics_particle_steps_per_second: steps as f64 * st.particles.len() as f64 / physics,
+                physics_share: physics / secs,
                 steps,
                 clicked_at: test.clicked_at.map(|p| [p.x, p.y]),
                 inspected_grain: ins.map(|i| i.grain),
