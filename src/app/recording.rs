@@ -18,10 +18,11 @@ use rerun::log::{Chunk, LogMsg};
 use rerun::{AsComponents, RecordingStream};
 use serde::Serialize;
 
-use crate::app::runner::{DemClock, DemSimulation, DemStatus, DemSystems, write_outputs};
+use crate::app::runner::{DemClock, DemExperiment, DemSimulation, DemStatus, DemSystems, write_outputs};
 use crate::dem::{Simulation, WallShape};
 use crate::io::chart::{ColourRange, colour_map};
 use crate::io::scene::Scene;
+use crate::lab::experiment::Measurement;
 
 /// Scene file text, markdown (static).
 pub const SCENE_FILE: &str = "scene/file";
@@ -40,6 +41,18 @@ pub const ENERGY: &str = "plots/energy";
 pub const CONTACTS: &str = "plots/contacts";
 /// Force of the grains on each wall, N: `plots/walls/<name>/{fx, fy, fz}`.
 pub const WALL_FORCES: &str = "plots/walls";
+/// Intact bonds: one segment between the bonded grains' centres each (Timoshenko beams).
+pub const BONDS: &str = "world/bonds";
+/// Bonds broken since the last frame, at their break point, labelled with the mode.
+pub const BREAKS: &str = "world/breaks";
+/// Membrane springs: one segment each, all membranes together.
+pub const MEMBRANE: &str = "world/membrane";
+/// Bond counts: `plots/bonds/{intact, broken}`.
+pub const BOND_COUNTS: &str = "plots/bonds";
+/// The experiment's measurements of the row (SI, compression positive):
+/// `plots/experiment/{axial_strain, axial_stress, lateral_stress, volumetric_strain,
+/// inertial_number, coordination, broken_percent}` (Pa for stresses, 1 otherwise).
+pub const EXPERIMENT: &str = "plots/experiment";
 /// The name of the step timeline (sequence).
 pub const STEP: &str = "step";
 /// The name of the simulated-time timeline (seconds).
@@ -122,6 +135,8 @@ pub struct DemRecording {
     frames: u64,
     rows_seen: u64,
     last_step: Option<u64>,
+    /// Broken bonds already logged as breaks.
+    breaks_logged: usize,
     /// Wall-clock seconds spent logging (the overhead the README reports).
     pub seconds: f64,
 }
@@ -145,6 +160,8 @@ fn blueprint() -> rerun::blueprint::Blueprint {
             Spatial3DView::new("grains").with_origin("/world").into(),
             Vertical::new([
                 TimeSeriesView::new("energy (J)").with_origin(format!("/{ENERGY}")).into(),
+                TimeSeriesView::new("experiment (SI)").with_origin(format!("/{EXPERIMENT}")).into(),
+                TimeSeriesView::new("bonds").with_origin(format!("/{BOND_COUNTS}")).into(),
                 TimeSeriesView::new("wall forces (N)").with_origin(format!("/{WALL_FORCES}")).into(),
                 TimeSeriesView::new("contacts").with_origin(format!("/{CONTACTS}")).into(),
             ])
@@ -200,11 +217,12 @@ impl DemRecording {
         ] {
             rec.log_static(format!("{ENERGY}/{path}"), &rerun::SeriesLines::new().with_names([name])).map_err(|e| err(&e))?;
         }
-        Ok(Self { rec, options, frames: 0, rows_seen: 0, last_step: None, seconds: 0.0 })
+        Ok(Self { rec, options, frames: 0, rows_seen: 0, last_step: None, breaks_logged: 0, seconds: 0.0 })
     }
 
-    /// Logs one frame of the state.
-    pub fn log_frame(&mut self, sim: &Simulation) -> Result<(), RecordingError> {
+    /// Logs one frame of the state, with the experiment's measurements of the row if the run
+    /// is an experiment.
+    pub fn log_frame(&mut self, sim: &Simulation, measurement: Option<&Measurement>) -> Result<(), RecordingError> {
         let err = |e: &dyn std::fmt::Display| RecordingError::Stream(e.to_string());
         let st = &sim.state;
         let rec = &self.rec;
@@ -254,6 +272,19 @@ impl DemRecording {
         ] {
             rec.log(format!("{ENERGY}/{path}"), &rerun::Scalars::single(v)).map_err(|e| err(&e))?;
         }
+        if let Some(m) = measurement {
+            for (path, v) in [
+                ("axial_strain", m.axial_strain),
+                ("axial_stress", m.axial_stress),
+                ("lateral_stress", m.lateral_stress),
+                ("volumetric_strain", m.volumetric_strain),
+                ("inertial_number", m.inertial_number),
+                ("coordination", m.coordination),
+                ("broken_percent", m.broken_percent),
+            ] {
+                rec.log(format!("{EXPERIMENT}/{path}"), &rerun::Scalars::single(v)).map_err(|e| err(&e))?;
+            }
+        }
         let (pairs, walls) = st.contact_count();
         rec.log(format!("{CONTACTS}/pairs"), &rerun::Scalars::single(pairs as f64)).map_err(|e| err(&e))?;
         rec.log(format!("{CONTACTS}/walls"), &rerun::Scalars::single(walls as f64)).map_err(|e| err(&e))?;
@@ -262,6 +293,7 @@ impl DemRecording {
                 rec.log(format!("{WALL_FORCES}/{}/{axis}", w.name), &rerun::Scalars::single(*v)).map_err(|e| err(&e))?;
             }
         }
+        self.log_bonds_and_membranes(sim).map_err(|e| err(&e))?;
         self.frames += 1;
         Ok(())
     }
@@ -324,6 +356,37 @@ impl DemRecording {
         Ok(())
     }
 
+    /// Intact bonds, the breaks since the last frame, the bond counts and the membranes.
+    fn log_bonds_and_membranes(&mut self, sim: &Simulation) -> rerun::RecordingStreamResult<()> {
+        let st = &sim.state;
+        let p = &st.particles;
+        let f32x3 = |v: &nalgebra::Vector3<f64>| [v.x as f32, v.y as f32, v.z as f32];
+        let bonded = !st.bonds.bonds.is_empty() || !st.bonds.broken.is_empty();
+        if bonded {
+            let strips: Vec<Vec<[f32; 3]>> =
+                st.bonds.bonds.iter().map(|b| vec![f32x3(&p.position[b.i as usize]), f32x3(&p.position[b.j as usize])]).collect();
+            // An empty list clears the entity once the last bond has broken.
+            self.rec.log(BONDS, &rerun::LineStrips3D::new(strips).with_colors([[240u8, 150, 50]]))?;
+            let new = &st.bonds.broken[self.breaks_logged.min(st.bonds.broken.len())..];
+            let breaks = rerun::Points3D::new(new.iter().map(|b| f32x3(&b.position)))
+                .with_colors([[230u8, 30, 30]])
+                .with_labels(new.iter().map(|b| format!("{:?}", b.mode)));
+            self.rec.log(BREAKS, &breaks)?;
+            self.breaks_logged = st.bonds.broken.len();
+            self.rec.log(format!("{BOND_COUNTS}/intact"), &rerun::Scalars::single(st.bonds.bonds.len() as f64))?;
+            self.rec.log(format!("{BOND_COUNTS}/broken"), &rerun::Scalars::single(st.bonds.broken.len() as f64))?;
+        }
+        if !st.membranes.is_empty() {
+            let strips: Vec<Vec<[f32; 3]>> = st
+                .membranes
+                .iter()
+                .flat_map(|m| m.springs.iter().map(|s| vec![f32x3(&p.position[s.a as usize]), f32x3(&p.position[s.b as usize])]))
+                .collect();
+            self.rec.log(MEMBRANE, &rerun::LineStrips3D::new(strips).with_colors([[200u8, 200, 200]]))?;
+        }
+        Ok(())
+    }
+
     fn log_contact_network(&self, sim: &Simulation) -> rerun::RecordingStreamResult<()> {
         let st = &sim.state;
         let p = &st.particles;
@@ -359,7 +422,13 @@ pub fn attach(app: &mut App, scene: &Scene, options: RecordingOptions) -> Result
     Ok(())
 }
 
-fn record_frame(sim: Res<DemSimulation>, clock: Res<DemClock>, mut status: ResMut<DemStatus>, mut r: ResMut<DemRecording>) {
+fn record_frame(
+    sim: Res<DemSimulation>,
+    clock: Res<DemClock>,
+    experiment: Option<Res<DemExperiment>>,
+    mut status: ResMut<DemStatus>,
+    mut r: ResMut<DemRecording>,
+) {
     let sim = &sim.0;
     let t0 = std::time::Instant::now();
     if clock.last_output_step == Some(sim.state.step) && r.last_step != Some(sim.state.step) {
@@ -367,7 +436,7 @@ fn record_frame(sim: Res<DemSimulation>, clock: Res<DemClock>, mut status: ResMu
         let every = r.options.every.max(1);
         // Every k-th output row, and always the last one.
         if (r.rows_seen.is_multiple_of(every) || status.finished)
-            && let Err(e) = r.log_frame(sim)
+            && let Err(e) = r.log_frame(sim, experiment.as_ref().map(|e| e.0.last()).as_ref())
         {
             status.error.get_or_insert(e.to_string());
         }

@@ -12,7 +12,11 @@ fn root() -> PathBuf {
 }
 
 fn record(scene: &str, tag: &str, every: u64) -> (PathBuf, PathBuf, shearlab::io::run_files::RunSummary) {
-    let scene = Scene::load(&root().join("scenes").join(scene)).unwrap();
+    record_path(&root().join("scenes").join(scene), tag, every)
+}
+
+fn record_path(scene: &std::path::Path, tag: &str, every: u64) -> (PathBuf, PathBuf, shearlab::io::run_files::RunSummary) {
+    let scene = Scene::load(scene).unwrap_or_else(|e| panic!("{e}"));
     let out = root().join("target/test-out").join(format!("rec-{tag}"));
     let _ = std::fs::remove_dir_all(&out);
     let rrd = out.join("run.rrd");
@@ -115,4 +119,77 @@ fn damaged_recordings_are_reported() {
     let bad = out.join("flipped.rrd");
     std::fs::write(&bad, &flipped).unwrap();
     assert!(read_recording(&bad).is_err(), "a corrupted recording was accepted");
+}
+
+/// A scene written from `text` into the test output folder.
+fn scene_file(name: &str, text: &str) -> PathBuf {
+    let dir = root().join("target/test-out/rec-scenes");
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join(name);
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
+#[test]
+fn bonds_their_breaks_and_the_bond_counts_are_recorded() {
+    // Two bonded quartz grains, grain 1 pulled along the bond at 1 m/s: the beam (E_b = 71.1
+    // GPa, L₀ = 0.44 mm) reaches its 50 MPa yield stress at ΔL/L₀ ≈ 7e-4, after ~0.3 µs, so
+    // it is intact in the first frame (t = 0) and broken in every later one.
+    let path = scene_file(
+        "pulled_bond.ron",
+        r#"(
+    version: 1,
+    materials: [(name: "quartz", density: 2650, youngs_modulus: 9.4e10, poisson_ratio: 0.1)],
+    particles: [
+        (radius: 2e-4, position: (0, 0, 0), material: "quartz", fixed: true),
+        (radius: 2e-4, position: (4.4e-4, 0, 0), material: "quartz", prescribed_velocity: (1, 0, 0)),
+    ],
+    bonds: [(a: 0, b: 1, binder: (youngs_modulus: 7.11e10, shear_modulus: 2.0385e10, yield_stress: 5e7))],
+    time_step: FractionOfCritical(0.2),
+    duration: 1e-5,
+    output_interval: 1e-6,
+)"#,
+    );
+    let (_, rrd, summary) = record_path(&path, "bond", 1);
+    let rec = read_recording(&rrd).unwrap_or_else(|e| panic!("{e}"));
+    let frames = rec.entities[recording::GRAINS].instances.len();
+    let bonds = &rec.entities[recording::BONDS];
+    assert_eq!(bonds.instances.len(), frames, "the bonds every frame");
+    assert_eq!(bonds.instances[0], 1, "intact at t = 0");
+    assert!(bonds.instances[1..].iter().all(|&n| n == 0), "broken after: {:?}", bonds.instances);
+    let breaks = &rec.entities[recording::BREAKS];
+    assert_eq!(breaks.instances.iter().sum::<usize>(), 1, "one break, logged once: {:?}", breaks.instances);
+    assert!(breaks.components.contains("Points3D:labels"), "{:?}", breaks.components);
+    let broken = &rec.entities[&format!("{}/broken", recording::BOND_COUNTS)].scalars;
+    assert_eq!((broken[0].1, broken[broken.len() - 1].1), (0.0, 1.0));
+    assert_eq!(broken.last().unwrap().0, summary.steps as i64);
+}
+
+#[test]
+fn an_experiment_records_its_membrane_and_its_measurements() {
+    // The reduced biaxial specimen for its first 0.5 ms (relaxing under the membrane): the
+    // membrane's springs every frame, and every measurement equal to experiment.csv's (the same
+    // f64, written by the same output row).
+    let text = std::fs::read_to_string(root().join("scenes/biaxial_unbonded_small.ron")).unwrap();
+    let text = text.replace("duration: 120,", "duration: 0.5,").replace("output_interval: 1.0,", "output_interval: 0.1,");
+    assert!(text.contains("duration: 0.5,") && text.contains("output_interval: 0.1,"), "the scene's clock lines changed");
+    let path = scene_file("biaxial_short.ron", &text);
+    let (out, rrd, _) = record_path(&path, "biaxial", 1);
+    let rec = read_recording(&rrd).unwrap_or_else(|e| panic!("{e}"));
+    let scene = Scene::load(&path).unwrap();
+    let sim = scene.build(1).unwrap();
+    let springs: usize = sim.state.membranes.iter().map(|m| m.springs.len()).sum();
+    assert!(springs > 0);
+    let membrane = &rec.entities[recording::MEMBRANE];
+    assert!(membrane.instances.iter().all(|&n| n == springs), "{springs} springs: {:?}", membrane.instances);
+    let mut csv = csv::Reader::from_path(out.join("experiment.csv")).unwrap();
+    let header = csv.headers().unwrap().clone();
+    let column = |name: &str| header.iter().position(|h| h == name).unwrap();
+    let rows: Vec<csv::StringRecord> = csv.records().map(|r| r.unwrap()).collect();
+    for name in ["axial_stress", "volumetric_strain", "coordination", "inertial_number"] {
+        let expected: Vec<(i64, f64)> =
+            rows.iter().map(|r| (r[column("step")].parse().unwrap(), r[column(name)].parse().unwrap())).collect();
+        let got = &rec.entities[&format!("{}/{name}", recording::EXPERIMENT)].scalars;
+        assert_eq!(got, &expected, "{name}");
+    }
 }
