@@ -427,8 +427,10 @@ fn record_frame(
     clock: Res<DemClock>,
     experiment: Option<Res<DemExperiment>>,
     mut status: ResMut<DemStatus>,
-    mut r: ResMut<DemRecording>,
+    r: Option<ResMut<DemRecording>>,
 ) {
+    // The lab adds the plugin at start and the recording only while its record button is on.
+    let Some(mut r) = r else { return };
     let sim = &sim.0;
     let t0 = std::time::Instant::now();
     if clock.last_output_step == Some(sim.state.step) && r.last_step != Some(sim.state.step) {

@@ -3,8 +3,9 @@
 //! self-test plays 30 frames, pauses, clicks the grain at the specimen's centre on screen with
 //! a synthetic mouse event, saves a screenshot and a report (`src/app/window/selftest.rs`).
 //!
-//! From the report: the physics stepped in the window, every particle has an entity, and the
-//! clicked grain's REV was built with finite tensors. From the pixels: the grains are drawn
+//! From the report: the physics stepped in the window, every particle has an entity, the
+//! clicked grain's REV was built with finite tensors, and the record button wrote a complete
+//! recording. From the pixels: the grains are drawn
 //! in the colour map's colours, the colour bar steps through the bins in order, and the egui
 //! panels are there.
 //!
@@ -104,6 +105,12 @@ fn the_lab_plays_a_scene_and_inspects_the_grain_a_click_hits() {
     assert!(report["inspector_error"].is_null(), "its REV was built: {report}");
     assert!(num("inspector_members") >= 4.0, "a REV has at least 4 grains: {report}");
     assert_eq!(report["tensors_finite"], true, "{report}");
+    // The record button, on for the played frames: a complete recording of the lab's run.
+    let rrd = report["recording"].as_str().unwrap_or_else(|| panic!("no recording: {report}"));
+    let rec = shearlab::app::recording::read_recording(Path::new(rrd)).unwrap_or_else(|e| panic!("{e}"));
+    assert!(!rec.entities[shearlab::app::recording::GRAINS].instances.is_empty(), "no frame recorded");
+    assert!(rec.entities.contains_key(&format!("{}/axial_stress", shearlab::app::recording::EXPERIMENT)));
+    assert!(rec.entities.contains_key(shearlab::app::recording::MEMBRANE));
 
     let shot = Shot::read(&dir.join("lab.png"));
     assert_eq!((shot.w, shot.h), (1280, 800), "the window's size");

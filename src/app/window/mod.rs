@@ -34,7 +34,8 @@ use bevy::window::{PresentMode, WindowResolution};
 use crate::analysis::homogenisation::field::{RevRow, rev_field};
 use crate::analysis::specimen_band::{BandScore, analyse_specimen_band, specimen_of};
 use crate::io::experiment_files::{EXPERIMENT_BOUNDARY_D50, ExperimentCsvRow, read_experiment_rows};
-use crate::app::runner::{DemClock, DemControl, DemExperiment, DemPlugin, DemRun, DemSimulation, DemStatus, DemSystems};
+use crate::app::recording::{DemRecording, RecordingOptions, RecordingPlugin, Sink};
+use crate::app::runner::{DemClock, DemControl, DemExperiment, DemPlugin, DemRecorder, DemRun, DemSimulation, DemStatus, DemSystems};
 use crate::dem::SimState;
 use crate::io::chart::ColourRange;
 use crate::io::run_files::state_step;
@@ -137,6 +138,8 @@ pub enum LabAction {
     Replay(PathBuf),
     /// Show saved state `k` of the replay.
     Seek(usize),
+    /// Start (true) or stop recording the run to `<run folder>/lab_<step>.rrd`.
+    Record(bool),
 }
 
 /// A run folder opened for replay: its saved states, in step order.
@@ -276,6 +279,8 @@ pub struct Lab {
     pub band_job: Job<LiveBand>,
     /// Recolour and re-draw the grains even if the step did not change.
     pub dirty: bool,
+    /// The file being recorded to, while the record button is on.
+    pub recording: Option<PathBuf>,
 }
 
 impl Lab {
@@ -312,6 +317,7 @@ impl Lab {
             rev_job: Job::default(),
             band_job: Job::default(),
             dirty: true,
+            recording: None,
         }
     }
 
@@ -371,7 +377,8 @@ pub fn run_lab(options: LabOptions) -> Result<(), String> {
     // FixedUpdate ticks at 120 Hz, at most a frame's worth of catching up: the deadline, not
     // the tick count, bounds the physics of a frame.
     .insert_resource(Time::<Fixed>::from_hz(120.0))
-    .add_plugins(DemPlugin);
+    .add_plugins(DemPlugin)
+    .add_plugins(RecordingPlugin);
     run.insert_into(app.world_mut());
     {
         let world = app.world_mut();
@@ -401,7 +408,8 @@ pub fn run_lab(options: LabOptions) -> Result<(), String> {
                 .chain()
                 .after(DemSystems::Output),
         )
-        .add_systems(bevy_egui::EguiPrimaryContextPass, panels::draw_panels);
+        .add_systems(bevy_egui::EguiPrimaryContextPass, panels::draw_panels)
+        .add_systems(Last, finish_recording_on_exit);
     view::add_gizmo_groups(&mut app);
     if let Some(dir) = self_test {
         selftest::add(&mut app, dir);
@@ -437,6 +445,18 @@ fn start_frame(mut lab: ResMut<Lab>, mut control: ResMut<DemControl>, sim: Res<D
 fn handle_actions(world: &mut World) {
     let actions = std::mem::take(&mut world.resource_mut::<Lab>().pending);
     for action in actions {
+        if let LabAction::Record(on) = action {
+            let r = if on { start_recording(world) } else { stop_recording(world) };
+            if let Err(e) = r {
+                world.resource_mut::<Lab>().message = Some(e);
+            }
+            continue;
+        }
+        if world.contains_resource::<DemRecording>()
+            && let Err(e) = stop_recording(world)
+        {
+            world.resource_mut::<Lab>().message = Some(e);
+        }
         let (out_root, threads, current) = {
             let lab = world.resource::<Lab>();
             (lab.options.out_root.clone(), lab.options.threads, lab.scene_path.clone())
@@ -467,6 +487,7 @@ fn handle_actions(world: &mut World) {
                 Ok(Some(reference))
             }),
             LabAction::Seek(k) => seek(world, *k).map(|()| None),
+            LabAction::Record(_) => unreachable!("handled above"),
         };
         match result {
             Ok(reference) => {
@@ -487,6 +508,42 @@ fn handle_actions(world: &mut World) {
             }
             Err(e) => world.resource_mut::<Lab>().message = Some(e),
         }
+    }
+}
+
+/// Starts recording the run from its current state into its folder (the schema of
+/// [`crate::app::recording`], every output row, the contact network every 5th).
+fn start_recording(world: &mut World) -> Result<(), String> {
+    if world.contains_resource::<DemRecording>() {
+        return Ok(());
+    }
+    let (scene, dir) = {
+        let rec = world.resource::<DemRecorder>();
+        (rec.scene().clone(), rec.dir().to_path_buf())
+    };
+    let step = world.resource::<DemSimulation>().0.state.step;
+    let path = dir.join(format!("lab_{step}.rrd"));
+    let options = RecordingOptions { sink: Sink::File(path.clone()), ..RecordingOptions::default() };
+    let recording = DemRecording::start(&scene, &world.resource::<DemSimulation>().0, options).map_err(|e| e.to_string())?;
+    world.insert_resource(recording);
+    world.resource_mut::<Lab>().recording = Some(path);
+    Ok(())
+}
+
+/// Closing the window (or the self-test's end) completes a recording in progress.
+fn finish_recording_on_exit(world: &mut World) {
+    let exiting = world.resource::<Messages<AppExit>>().iter_current_update_messages().next().is_some();
+    if exiting && world.contains_resource::<DemRecording>() && let Err(e) = stop_recording(world) {
+        error!("{e}");
+    }
+}
+
+/// Finishes the recording (the file is complete when this returns).
+fn stop_recording(world: &mut World) -> Result<(), String> {
+    world.resource_mut::<Lab>().recording = None;
+    match world.remove_resource::<DemRecording>() {
+        Some(mut r) => r.finish().map_err(|e| e.to_string()),
+        None => Ok(()),
     }
 }
 

@@ -237,6 +237,21 @@ fn run_section(ui: &mut egui::Ui, lab: &mut Lab, control: &mut DemControl, statu
         }
     });
     ui.add(egui::Slider::new(&mut lab.budget.share, 0.1..=0.9).text("physics share of a frame"));
+    match lab.recording.clone() {
+        None => {
+            if ui.button("Record to rerun").clicked() {
+                lab.pending.push(LabAction::Record(true));
+            }
+        }
+        Some(path) => {
+            ui.horizontal(|ui| {
+                if ui.button("Stop recording").clicked() {
+                    lab.pending.push(LabAction::Record(false));
+                }
+                ui.small(format!("recording to {}", path.display()));
+            });
+        }
+    }
     if status.finished {
         ui.label("the run has ended (Reset runs it again)");
     }

@@ -15,7 +15,7 @@ use bevy::render::view::screenshot::{Screenshot, ScreenshotCaptured};
 use bevy::window::PrimaryWindow;
 use serde::Serialize;
 
-use super::Lab;
+use super::{Lab, LabAction};
 use super::view::{Grain, ViewFrame};
 use crate::app::runner::{DemControl, DemSimulation, DemStatus};
 use crate::io::atomic::write_atomic;
@@ -46,6 +46,8 @@ struct SelfTest {
     played: Option<(f64, u64, f64)>,
     saved: Arc<Mutex<Option<Result<PathBuf, String>>>>,
     clicked_at: Option<Vec2>,
+    /// The file the record button wrote.
+    recording: Option<PathBuf>,
 }
 
 /// What the self-test saw.
@@ -72,6 +74,8 @@ struct Report {
     colour_span: Option<(f64, f64)>,
     screenshot: Option<String>,
     screenshot_error: Option<String>,
+    /// The recording made with the record button over the played frames.
+    recording: Option<String>,
 }
 
 pub fn add(app: &mut App, dir: PathBuf) {
@@ -85,6 +89,7 @@ pub fn add(app: &mut App, dir: PathBuf) {
         played: None,
         saved: Arc::new(Mutex::new(None)),
         clicked_at: None,
+        recording: None,
     })
     .add_systems(Update, drive.after(super::view::pick_on_click));
 }
@@ -119,7 +124,7 @@ fn drive(
     mut test: ResMut<SelfTest>,
     mut control: ResMut<DemControl>,
     status: Res<DemStatus>,
-    lab: Res<Lab>,
+    mut lab: ResMut<Lab>,
     sim: Res<DemSimulation>,
     frame: Res<ViewFrame>,
     grains: Query<&Grain>,
@@ -136,6 +141,10 @@ fn drive(
             if test.started.is_none() {
                 test.started = Some((Instant::now(), st.step, status.step_seconds));
                 control.paused = false;
+                // The record button, pressed for the played frames.
+                if lab.replay.is_none() {
+                    lab.pending.push(LabAction::Record(true));
+                }
             }
             if test.frames >= test.play_frames {
                 let (t0, s0, p0) = test.started.expect("set above");
@@ -145,6 +154,10 @@ fn drive(
             }
         }
         Phase::Click => {
+            test.recording = lab.recording.clone();
+            if test.recording.is_some() {
+                lab.pending.push(LabAction::Record(false));
+            }
             // The specimen's centre on screen: a ray through it enters the front grain.
             let Ok((cam, tf)) = camera.single() else { return };
             let target = frame.to_view(&frame.centre);
@@ -198,6 +211,7 @@ fn drive(
                 tensors_finite: ins.and_then(|i| i.tensors.as_ref()).is_some_and(|t| t.all_finite()),
                 colour_span: lab.binned.span,
                 screenshot: saved.as_ref().and_then(|r| r.as_ref().ok()).map(|p| p.display().to_string()),
+                recording: test.recording.as_ref().map(|p| p.display().to_string()),
                 screenshot_error: match saved {
                     Some(Err(e)) => Some(e),
                     None => Some("no screenshot within 600 frames".into()),
