@@ -14,7 +14,7 @@ use std::path::{Path, PathBuf};
 use bevy::prelude::*;
 use serde::de::DeserializeOwned;
 
-use crate::app::runner::{DemExperiment, DemRecorder, DemSimulation};
+use crate::app::runner::{DemExperiment, DemRecorder, DemSimulation, DemSystems};
 use crate::dem::{PairTable, SimError, Simulation};
 use crate::io::atomic::write_atomic;
 use crate::io::scene::{DampingSpec, Dim, NonNegative, Positive, Restitution, Scene, SceneError, StageSpec};
@@ -201,6 +201,16 @@ pub fn write_edits(dir: &Path, records: &[EditRecord]) -> std::io::Result<PathBu
     let path = dir.join("edits.csv");
     write_atomic(&path, edits_csv(records).as_bytes())?;
     Ok(path)
+}
+
+/// The edit queue ([`DemEdits`]) and [`apply_edits`] in `DemSystems::SyncIn`, after the
+/// controls; add it after [`crate::app::runner::DemPlugin`].
+pub struct EditsPlugin;
+
+impl Plugin for EditsPlugin {
+    fn build(&self, app: &mut App) {
+        app.init_resource::<DemEdits>().add_systems(FixedUpdate, apply_edits.in_set(DemSystems::SyncIn));
+    }
 }
 
 /// Applies the queued edits (`DemSystems::SyncIn`).

@@ -230,14 +230,7 @@ impl DemRecording {
         rec.set_duration_secs(SIM_TIME, st.time.max(0.0));
         let p = &st.particles;
         let n = p.len();
-        let mut coordination = vec![0.0f64; n];
-        for c in st.pairs.iter().filter(|c| c.state.touching) {
-            coordination[c.i as usize] += 1.0;
-            coordination[c.j as usize] += 1.0;
-        }
-        for c in st.wall_contacts.iter().filter(|c| c.state.touching) {
-            coordination[c.grain as usize] += 1.0;
-        }
+        let coordination = st.touching_per_particle();
         let fields: [Vec<f64>; 5] = [
             p.velocity.iter().map(|v| v.norm()).collect(),
             p.angular_velocity.iter().map(|w| w.norm()).collect(),

@@ -5,7 +5,7 @@
 //!
 //! | # | set | system | what it does |
 //! |---|-----|--------|--------------|
-//! | 1 | [`DemSystems::SyncIn`] | `apply_controls` | turns [`DemControl`] (pause, single steps, budget) into this tick's step budget; `apply_edits` applies the queued UI edits ([`crate::app::edits`]) |
+//! | 1 | [`DemSystems::SyncIn`] | `apply_controls` | turns [`DemControl`] (pause, single steps, budget) into this tick's step budget; `EditsPlugin` adds `apply_edits` here for the lab's queued edits ([`crate::app::edits`]) |
 //! | 2 | [`DemSystems::Step`] | `advance_simulation` | steps [`DemSimulation`] until the next output time, the end, or the budget |
 //! | 3 | [`DemSystems::WriteBack`] | `publish_status` | copies clock, energies and contact counts into [`DemStatus`] for renderers and UIs |
 //! | 4 | [`DemSystems::Output`] | `write_outputs` | writes output rows when due, the progress line, and at the end the summary; then sends `AppExit` |
@@ -23,7 +23,6 @@ use bevy::prelude::*;
 use bevy::time::TimeUpdateStrategy;
 use indicatif::{ProgressBar, ProgressStyle};
 
-use crate::app::edits::{DemEdits, apply_edits};
 use crate::dem::Simulation;
 use crate::io::experiment_files::ExperimentFiles;
 use crate::io::run_files::{RunOutputs, RunSummary, write_state};
@@ -172,12 +171,11 @@ impl Plugin for DemPlugin {
     fn build(&self, app: &mut App) {
         app.init_resource::<DemControl>()
             .init_resource::<DemStatus>()
-            .init_resource::<DemEdits>()
             .configure_sets(FixedUpdate, (DemSystems::SyncIn, DemSystems::Step, DemSystems::WriteBack, DemSystems::Output).chain())
             .add_systems(
                 FixedUpdate,
                 (
-                    (apply_controls, apply_edits).in_set(DemSystems::SyncIn),
+                    apply_controls.in_set(DemSystems::SyncIn),
                     advance_simulation.in_set(DemSystems::Step),
                     publish_status.in_set(DemSystems::WriteBack),
                     write_outputs.in_set(DemSystems::Output),

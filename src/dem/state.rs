@@ -315,4 +315,17 @@ impl SimState {
     pub fn contact_count(&self) -> (usize, usize) {
         (self.pairs.iter().filter(|c| c.state.touching).count(), self.wall_contacts.iter().filter(|c| c.state.touching).count())
     }
+
+    /// Touching contacts of each particle (grains and walls): its coordination number.
+    pub fn touching_per_particle(&self) -> Vec<f64> {
+        let mut z = vec![0.0; self.particles.len()];
+        for c in self.pairs.iter().filter(|c| c.state.touching) {
+            z[c.i as usize] += 1.0;
+            z[c.j as usize] += 1.0;
+        }
+        for c in self.wall_contacts.iter().filter(|c| c.state.touching) {
+            z[c.grain as usize] += 1.0;
+        }
+        z
+    }
 }

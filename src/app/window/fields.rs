@@ -105,17 +105,7 @@ pub fn field_values(field: GrainField, st: &SimState, reference: &FieldReference
                 })
                 .collect()
         }
-        GrainField::Coordination => {
-            let mut z = vec![0.0; n];
-            for c in st.pairs.iter().filter(|c| c.state.touching) {
-                z[c.i as usize] += 1.0;
-                z[c.j as usize] += 1.0;
-            }
-            for c in st.wall_contacts.iter().filter(|c| c.state.touching) {
-                z[c.grain as usize] += 1.0;
-            }
-            z
-        }
+        GrainField::Coordination => st.touching_per_particle(),
     }
 }
 

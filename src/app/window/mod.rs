@@ -378,6 +378,7 @@ pub fn run_lab(options: LabOptions) -> Result<(), String> {
     // the tick count, bounds the physics of a frame.
     .insert_resource(Time::<Fixed>::from_hz(120.0))
     .add_plugins(DemPlugin)
+    .add_plugins(crate::app::edits::EditsPlugin)
     .add_plugins(RecordingPlugin);
     run.insert_into(app.world_mut());
     {
