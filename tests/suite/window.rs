@@ -105,6 +105,11 @@ fn the_lab_plays_a_scene_and_inspects_the_grain_a_click_hits() {
     assert!(report["inspector_error"].is_null(), "its REV was built: {report}");
     assert!(num("inspector_members") >= 4.0, "a REV has at least 4 grains: {report}");
     assert_eq!(report["tensors_finite"], true, "{report}");
+    // Reset rebuilds the scene on a worker thread: frames go on being drawn meanwhile, and the
+    // new run starts at step 0 with the same particles.
+    assert!(num("reset_frames_while_building") >= 1.0, "the window froze during the rebuild: {report}");
+    assert_eq!(num("reset_step"), 0.0, "{report}");
+    assert_eq!(num("reset_particles"), num("particles"), "{report}");
     // The record button, on for the played frames: a complete recording of the lab's run.
     let rrd = report["recording"].as_str().unwrap_or_else(|| panic!("no recording: {report}"));
     let rec = shearlab::app::recording::read_recording(Path::new(rrd)).unwrap_or_else(|e| panic!("{e}"));

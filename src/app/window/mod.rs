@@ -281,6 +281,10 @@ pub struct Lab {
     pub dirty: bool,
     /// The file being recorded to, while the record button is on.
     pub recording: Option<PathBuf>,
+    /// A scene being built on a worker thread (Load, Reset).
+    pub loading: Option<(PathBuf, std::sync::Mutex<mpsc::Receiver<Result<DemRun, String>>>)>,
+    /// The edit boxes should be refilled from the new run.
+    pub panel_reset: bool,
 }
 
 impl Lab {
@@ -318,6 +322,8 @@ impl Lab {
             band_job: Job::default(),
             dirty: true,
             recording: None,
+            loading: None,
+            panel_reset: false,
         }
     }
 
@@ -444,6 +450,29 @@ fn start_frame(mut lab: ResMut<Lab>, mut control: ResMut<DemControl>, sim: Res<D
 /// Swaps the run for a new scene, a reset or a replayed state (exclusive: it replaces the
 /// DEM's resources).
 fn handle_actions(world: &mut World) {
+    // A scene built on its worker thread replaces the run when it is ready.
+    let built = world.resource::<Lab>().loading.as_ref().and_then(|(path, rx)| match rx.lock().expect("not poisoned").try_recv() {
+        Ok(r) => Some((path.clone(), r)),
+        Err(mpsc::TryRecvError::Empty) => None,
+        Err(mpsc::TryRecvError::Disconnected) => Some((path.clone(), Err("the scene's build thread ended without a result".into()))),
+    });
+    if let Some((path, result)) = built {
+        world.resource_mut::<Lab>().loading = None;
+        match result {
+            Ok(run) => {
+                run.insert_into(world);
+                world.resource_mut::<DemControl>().paused = true;
+                let st = world.resource::<DemSimulation>().0.state.clone();
+                let mut lab = world.resource_mut::<Lab>();
+                lab.scene_path = path;
+                lab.replay = None;
+                lab.restart(&st);
+                lab.message = None;
+                lab.panel_reset = true;
+            }
+            Err(e) => world.resource_mut::<Lab>().message = Some(e),
+        }
+    }
     let actions = std::mem::take(&mut world.resource_mut::<Lab>().pending);
     for action in actions {
         if let LabAction::Record(on) = action {
@@ -466,19 +495,20 @@ fn handle_actions(world: &mut World) {
         // Ok(None): a seek, which keeps the replay's reference.
         let result: Result<Option<SimState>, String> = match &action {
             LabAction::Load(_) | LabAction::Reset => {
+                // Building a specimen (packing by inflation) takes seconds to minutes: it runs
+                // on a worker thread while the window shows the old run, paused.
                 let path = match &action {
                     LabAction::Load(p) => p.clone(),
                     _ => current,
                 };
-                lab_run(&path, &out_root, threads).map(|(run, _)| {
-                    run.insert_into(world);
-                    {
-                        let mut lab = world.resource_mut::<Lab>();
-                        lab.scene_path = path;
-                        lab.replay = None;
-                    }
-                    Some(world.resource::<DemSimulation>().0.state.clone())
-                })
+                world.resource_mut::<DemControl>().paused = true;
+                let (tx, rx) = mpsc::channel();
+                let job_path = path.clone();
+                std::thread::spawn(move || {
+                    let _ = tx.send(lab_run(&job_path, &out_root, threads).map(|(run, _)| run));
+                });
+                world.resource_mut::<Lab>().loading = Some((path, std::sync::Mutex::new(rx)));
+                continue;
             }
             LabAction::Replay(dir) => Replay::open(dir).and_then(|r| {
                 let last = r.states.len() - 1;

@@ -116,7 +116,7 @@ pub fn draw_panels(
     );
     let st = &sim.0.state;
     let lab = &mut *lab;
-    if ui_state.edits.is_none() {
+    if ui_state.edits.is_none() || std::mem::take(&mut lab.panel_reset) {
         ui_state.edits = Some(edit_boxes(st, experiment.as_deref()));
     }
     egui::Panel::left("controls").resizable(false).exact_size(300.0).show(&mut root, |ui| {
@@ -200,6 +200,12 @@ fn scene_section(ui: &mut egui::Ui, lab: &mut Lab, ui_state: &mut PanelState) {
             lab.pending.push(LabAction::Replay(ui_state.replay_path.clone().into()));
         }
     });
+    if let Some((path, _)) = &lab.loading {
+        ui.horizontal(|ui| {
+            ui.spinner();
+            ui.label(format!("building {} (packing)…", path.display()));
+        });
+    }
     if let Some(m) = &lab.message {
         ui.colored_label(egui::Color32::from_rgb(255, 110, 90), m);
     }

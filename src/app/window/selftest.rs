@@ -1,7 +1,8 @@
 //! The scripted run of the window test (`shearlab lab SCENE --self-test DIR`): the real app
 //! plays a number of frames, pauses, clicks the grain at the specimen's centre on screen by a
 //! synthetic mouse event, waits for the inspector, saves a screenshot and writes what it saw
-//! to `DIR/selftest.json`, then exits. The test (tests/suite/window.rs) reads both: the pixels
+//! to `DIR/selftest.json`, then presses Reset and waits for the scene to be rebuilt on its
+//! worker thread, counting the frames drawn meanwhile, and exits. The test (tests/suite/window.rs) reads both: the pixels
 //! for grains, the colour bar and the panels, the report for the inspector's REV.
 
 use std::path::{Path, PathBuf};
@@ -32,6 +33,8 @@ enum Phase {
     Wait(u32),
     Shot,
     Saving(u32),
+    /// Reset pressed: frames drawn while the scene is rebuilt on its worker thread.
+    Resetting { frames: u32, seen_loading: bool },
 }
 
 #[derive(Resource)]
@@ -48,10 +51,11 @@ struct SelfTest {
     clicked_at: Option<Vec2>,
     /// The file the record button wrote.
     recording: Option<PathBuf>,
+    report: Option<Report>,
 }
 
 /// What the self-test saw.
-#[derive(Debug, Serialize)]
+#[derive(Debug, Clone, Serialize)]
 struct Report {
     scene: String,
     particles: usize,
@@ -76,6 +80,11 @@ struct Report {
     screenshot_error: Option<String>,
     /// The recording made with the record button over the played frames.
     recording: Option<String>,
+    /// After the screenshot, Reset: frames drawn while the scene was rebuilt (the window
+    /// answers during a build), and the step and particles of the rebuilt run.
+    reset_frames_while_building: u32,
+    reset_step: Option<u64>,
+    reset_particles: Option<usize>,
 }
 
 pub fn add(app: &mut App, dir: PathBuf) {
@@ -90,6 +99,7 @@ pub fn add(app: &mut App, dir: PathBuf) {
         saved: Arc::new(Mutex::new(None)),
         clicked_at: None,
         recording: None,
+        report: None,
     })
     .add_systems(Update, drive.after(super::view::pick_on_click));
 }
@@ -217,7 +227,25 @@ fn drive(
                     None => Some("no screenshot within 600 frames".into()),
                     _ => None,
                 },
+                reset_frames_while_building: 0,
+                reset_step: None,
+                reset_particles: None,
             };
+            test.report = Some(report);
+            lab.pending.push(LabAction::Reset);
+            test.phase = Phase::Resetting { frames: 0, seen_loading: false };
+        }
+        Phase::Resetting { frames, seen_loading } => {
+            let loading = lab.loading.is_some();
+            let done = (seen_loading && !loading) || frames > 20_000;
+            if !done {
+                test.phase = Phase::Resetting { frames: frames + u32::from(loading), seen_loading: seen_loading || loading };
+                return;
+            }
+            let mut report = test.report.clone().expect("made before the reset");
+            report.reset_frames_while_building = frames;
+            report.reset_step = (!loading).then_some(st.step);
+            report.reset_particles = (!loading).then_some(st.particles.len());
             let json = serde_json::to_string_pretty(&report).expect("a plain report");
             let path = test.dir.join("selftest.json");
             if let Err(e) = write_atomic(&path, json.as_bytes()) {
