@@ -19,7 +19,10 @@ use rerun::{AsComponents, RecordingStream};
 use serde::Serialize;
 
 use crate::app::runner::{DemClock, DemExperiment, DemSimulation, DemStatus, DemSystems, write_outputs};
-use crate::dem::{Simulation, WallShape};
+use nalgebra::Vector3;
+
+use crate::analysis::band::BandReport;
+use crate::dem::{SimState, Simulation, WallShape};
 use crate::io::chart::{ColourRange, colour_map};
 use crate::io::scene::Scene;
 use crate::lab::experiment::Measurement;
@@ -53,6 +56,15 @@ pub const BOND_COUNTS: &str = "plots/bonds";
 /// `plots/experiment/{axial_strain, axial_stress, lateral_stress, volumetric_strain,
 /// inertial_number, coordination, broken_percent}` (Pa for stresses, 1 otherwise).
 pub const EXPERIMENT: &str = "plots/experiment";
+/// The shear band (logged by the lab each time its live band is refreshed while recording):
+/// the mid-plane and the two half-maximum planes as lines along the dip across the grains'
+/// bounding box, in front of its y = min face ([`band_lines`]).
+pub const BAND: &str = "world/band";
+/// The band's figures: `plots/band/{inclination_deg, fwhm_d50, localisation}` (°, d50, 1).
+pub const BAND_PLOTS: &str = "plots/band";
+/// Rotation axes of the band's grains per angle ψ from the dip, all magnitudes together
+/// (BarChart; the lab's polar histogram summed over |ϕ|).
+pub const POLARISATION: &str = "plots/polarisation";
 /// The name of the step timeline (sequence).
 pub const STEP: &str = "step";
 /// The name of the simulated-time timeline (seconds).
@@ -403,6 +415,96 @@ impl DemRecording {
         self.rec.flush_blocking().map_err(|e| RecordingError::Stream(e.to_string()))?;
         self.rec.finalize_deferred_sinks();
         Ok(())
+    }
+}
+
+/// The band's mid-plane and its lower and upper half-maximum planes (in that order) as
+/// segments along the dip, clipped to the grains' bounding box and put in front of its
+/// y = min face (so a view along the depth axis sees them over the grains), m.
+pub fn band_lines(band: &BandReport, st: &SimState) -> Vec<[Vector3<f64>; 2]> {
+    let (mut lo, mut hi) = (Vector3::repeat(f64::INFINITY), Vector3::repeat(f64::NEG_INFINITY));
+    for x in st.particles.position.iter().filter(|x| x.iter().all(|v| v.is_finite())) {
+        lo = lo.inf(x);
+        hi = hi.sup(x);
+    }
+    if !lo.x.is_finite() {
+        return vec![];
+    }
+    let n = band.normal.normalize();
+    let dip = band.dip.normalize();
+    let reach = (hi - lo).norm();
+    let (lower, upper) = band.width.as_ref().map_or((0.0, 0.0), |w| (w.lower_m, w.upper_m));
+    let front = Vector3::new(lo.x, lo.y - reach, lo.z);
+    let mut lines = vec![];
+    for off in [0.0, lower, upper] {
+        let mut c = band.centre_m + n * off;
+        c.y = lo.y - 0.05 * reach;
+        if let Some((t0, t1)) = clip_to_box(&c, &dip, -reach, reach, &front, &hi) {
+            lines.push([c + dip * t0, c + dip * t1]);
+        }
+    }
+    lines
+}
+
+/// The part [t0, t1] of the segment c + t·d, t in [t0, t1], inside the box [lo, hi]
+/// (Liang–Barsky); `None` when it misses the box. A direction component of 0 keeps the
+/// segment when c lies within that slab.
+pub fn clip_to_box(c: &Vector3<f64>, d: &Vector3<f64>, mut t0: f64, mut t1: f64, lo: &Vector3<f64>, hi: &Vector3<f64>) -> Option<(f64, f64)> {
+    for k in 0..3 {
+        if d[k].abs() < 1e-15 {
+            if c[k] < lo[k] - 1e-12 || c[k] > hi[k] + 1e-12 {
+                return None;
+            }
+            continue;
+        }
+        let (a, b) = ((lo[k] - c[k]) / d[k], (hi[k] - c[k]) / d[k]);
+        t0 = t0.max(a.min(b));
+        t1 = t1.min(a.max(b));
+    }
+    (t0 <= t1).then_some((t0, t1))
+}
+
+impl DemRecording {
+    /// Logs `band`, detected on the state of step `step`, at that step ([`BAND`],
+    /// [`BAND_PLOTS`], [`POLARISATION`]); the lines span the grains of `st` (the current state:
+    /// a live band arrives a few hundred steps after the state it was found on).
+    pub fn log_band(&mut self, step: u64, st: &SimState, band: &BandReport) -> Result<(), RecordingError> {
+        let err = |e: &dyn std::fmt::Display| RecordingError::Stream(e.to_string());
+        let rec = &self.rec;
+        rec.set_time_sequence(STEP, step as i64);
+        let f32x3 = |v: &Vector3<f64>| [v.x as f32, v.y as f32, v.z as f32];
+        let strips: Vec<Vec<[f32; 3]>> = band_lines(band, st).iter().map(|[a, b]| vec![f32x3(a), f32x3(b)]).collect();
+        rec.log(BAND, &rerun::LineStrips3D::new(strips).with_colors([[255u8, 150, 25]])).map_err(|e| err(&e))?;
+        for (path, v) in [
+            ("inclination_deg", band.inclination_deg),
+            ("fwhm_d50", band.width.as_ref().map_or(f64::NAN, |w| w.fwhm_d50)),
+            ("localisation", band.localisation.ratio),
+        ] {
+            rec.log(format!("{BAND_PLOTS}/{path}"), &rerun::Scalars::single(v)).map_err(|e| err(&e))?;
+        }
+        if let Some(p) = &band.polarisation {
+            let nm = p.magnitude_edges_rad.len() - 1;
+            let per_angle: Vec<f64> = p.counts.chunks(nm).map(|c| c.iter().map(|&k| f64::from(k)).sum()).collect();
+            rec.log(POLARISATION, &rerun::BarChart::new(per_angle.as_slice())).map_err(|e| err(&e))?;
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod band_line_tests {
+    use super::*;
+
+    #[test]
+    fn a_band_line_is_clipped_to_the_box_it_crosses() {
+        let (lo, hi) = (Vector3::new(0.0, 0.0, 0.0), Vector3::new(2.0, 1.0, 4.0));
+        // A 45° line through the box centre in the x–z plane leaves through x = 0 and x = 2.
+        let c = Vector3::new(1.0, 0.0, 2.0);
+        let d = Vector3::new(1.0, 0.0, 1.0).normalize();
+        let (t0, t1) = clip_to_box(&c, &d, -10.0, 10.0, &lo, &hi).expect("it crosses");
+        assert!((t0 + 2f64.sqrt()).abs() < 1e-12 && (t1 - 2f64.sqrt()).abs() < 1e-12, "{t0} {t1}");
+        // Outside the box in y: nothing to draw.
+        assert!(clip_to_box(&Vector3::new(1.0, 2.0, 2.0), &d, -10.0, 10.0, &lo, &hi).is_none());
     }
 }
 

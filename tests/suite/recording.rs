@@ -193,3 +193,54 @@ fn an_experiment_records_its_membrane_and_its_measurements() {
         assert_eq!(got, &expected, "{name}");
     }
 }
+
+#[test]
+fn the_lab_s_band_is_recorded_with_its_figures_and_polarisation() {
+    use nalgebra::Vector3;
+    use shearlab::analysis::band::{BandInput, BandParams, BandSearch, detect_band};
+    // A lattice of grains (0.5 mm apart, r = 0.2 mm) in an 8 × 2 × 16 mm plane-strain box with
+    // a planted band: |ϕ| = exp(−(d/σ)²) + 0.05 about y, d the distance from the plane through
+    // the centre at 30° to the horizontal, σ = 1 mm. The detector finds it; the lab logs it.
+    let mm = 1e-3;
+    let mut st = shearlab::dem::SimState::new(vec![shearlab::dem::Material::elastic("sand", 2650.0, 7e10, 0.2)], 1e-7, 0.0, 1);
+    let beta = 30f64.to_radians();
+    let n = Vector3::new(-beta.sin(), 0.0, beta.cos());
+    let centre = Vector3::new(4.0, 1.0, 8.0) * mm;
+    for i in 0..16 {
+        for j in 0..4 {
+            for k in 0..32 {
+                let x = Vector3::new(0.25 + 0.5 * i as f64, 0.25 + 0.5 * j as f64, 0.25 + 0.5 * k as f64) * mm;
+                let g = st.particles.push(x, 0.2 * mm, 2650.0, 0);
+                let d = (x - centre).dot(&n) / mm;
+                st.particles.rotation[g] = Vector3::new(0.0, (-(d * d)).exp() + 0.05, 0.0);
+            }
+        }
+    }
+    st.step = 1234;
+    let p = &st.particles;
+    let input = BandInput { positions: &p.position, rotations: &p.rotation, radii: &p.radius, include: None, indicator: None };
+    let band = detect_band(&input, &BandParams { search: BandSearch::PlaneStrain, ..BandParams::default() }).unwrap();
+    // Inclination from the horizontal: the planted 30° within the 1° search grid.
+    assert!((band.inclination_deg - 30.0).abs() <= 1.0, "{}", band.inclination_deg);
+
+    let scene = Scene::load(&root().join("scenes/fig4_5_normal.ron")).unwrap();
+    let sim = scene.build(1).unwrap();
+    let out = root().join("target/test-out/rec-band");
+    let _ = std::fs::remove_dir_all(&out);
+    let rrd = out.join("band.rrd");
+    let options = RecordingOptions { sink: Sink::File(rrd.clone()), every: 1, contact_every: 5, color_by: ColorBy::Speed };
+    let mut rec = recording::DemRecording::start(&scene, &sim, options).unwrap();
+    rec.log_band(st.step, &st, &band).unwrap();
+    rec.finish().unwrap();
+    drop(rec);
+    let got = read_recording(&rrd).unwrap_or_else(|e| panic!("{e}"));
+    let lines = &got.entities[recording::BAND];
+    assert_eq!(lines.instances, vec![3], "the mid-plane and two half-maximum lines");
+    assert_eq!(lines.steps, Some((1234, 1234)));
+    let inclination = &got.entities[&format!("{}/inclination_deg", recording::BAND_PLOTS)].scalars;
+    assert_eq!(inclination, &vec![(1234, band.inclination_deg)]);
+    let fwhm = &got.entities[&format!("{}/fwhm_d50", recording::BAND_PLOTS)].scalars;
+    assert_eq!(fwhm, &vec![(1234, band.width.as_ref().expect("a width").fwhm_d50)]);
+    let polar = &got.entities[recording::POLARISATION];
+    assert!(polar.components.iter().any(|c| c.starts_with("BarChart")), "{:?}", polar.components);
+}

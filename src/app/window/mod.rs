@@ -616,6 +616,7 @@ fn follow_run(
     clock: Res<DemClock>,
     status: Res<DemStatus>,
     experiment: Option<Res<DemExperiment>>,
+    mut recording: Option<ResMut<DemRecording>>,
 ) {
     let st = &sim.0.state;
     if let Some(exp) = experiment.as_ref()
@@ -654,8 +655,17 @@ fn follow_run(
     let _ = status;
     // The REV-norm colouring and the live band: computed on worker threads from copies of
     // the states, refreshed every REFRESH_EVERY while the state changes.
-    if lab.rev_job.poll() | lab.band_job.poll() {
+    let new_band = lab.band_job.poll();
+    if lab.rev_job.poll() | new_band {
         lab.dirty = true;
+    }
+    // While recording, each refreshed band goes into the recording at its step.
+    if new_band
+        && let Some(rec) = recording.as_mut()
+        && let Some((step, Ok(band))) = &lab.band_job.last
+        && let Err(e) = rec.log_band(*step, st, band)
+    {
+        lab.message = Some(e.to_string());
     }
     if let Colouring::RevNorm(_) = lab.colouring {
         let (reference, current) = (lab.reference_state.clone(), st.clone());

@@ -23,29 +23,13 @@ use super::fields::{COLOUR_BINS, bin_colour, bin_values, field_values};
 use super::inspect::{inspect, pick_grain};
 use super::{Colouring, Lab};
 use crate::analysis::homogenisation::field::quantity;
+use crate::app::recording::band_lines;
 use crate::app::runner::DemSimulation;
 use crate::dem::{SimState, WallShape};
 
 /// One drawn particle.
 #[derive(Component)]
 pub struct Grain(pub usize);
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn a_band_line_is_clipped_to_the_box_it_crosses() {
-        let (lo, hi) = (Vector3::new(0.0, 0.0, 0.0), Vector3::new(2.0, 1.0, 4.0));
-        // A 45° line through the box centre in the x–z plane leaves through x = 0 and x = 2.
-        let c = Vector3::new(1.0, 0.0, 2.0);
-        let d = Vector3::new(1.0, 0.0, 1.0).normalize();
-        let (t0, t1) = clip_to_box(&c, &d, -10.0, 10.0, &lo, &hi).expect("it crosses");
-        assert!((t0 + 2f64.sqrt()).abs() < 1e-12 && (t1 - 2f64.sqrt()).abs() < 1e-12, "{t0} {t1}");
-        // Outside the box in y: nothing to draw.
-        assert!(clip_to_box(&Vector3::new(1.0, 2.0, 2.0), &d, -10.0, 10.0, &lo, &hi).is_none());
-    }
-}
 
 /// The shared mesh and materials of the grains.
 #[derive(Resource)]
@@ -364,21 +348,10 @@ pub fn draw_overlays(
         }
     }
     if let Some((_, Ok(band))) = &lab.band_job.last {
-        // The band's mid-plane and its two half-maximum planes, as lines along the dip clipped
-        // to the grains' bounding box, on its front face (y = min), in the maps' orange.
-        let n = band.normal.normalize();
-        let dip = band.dip.normalize();
-        let (lower, upper) = band.width.as_ref().map_or((0.0, 0.0), |w| (w.lower_m, w.upper_m));
+        // The band's mid-plane and half-maximum planes, as the recording logs them.
         let orange = Color::srgba(1.0, 0.6, 0.1, 0.95);
-        let reach = (hi - lo).norm();
-        let (lo_front, hi_front) = (Vector3::new(lo.x, lo.y - reach, lo.z), hi);
-        for (off, colour) in [(0.0, orange), (lower, orange.with_alpha(0.5)), (upper, orange.with_alpha(0.5))] {
-            let mut c = band.centre_m + n * off;
-            // In front of the front grains' faces.
-            c.y = lo.y - 0.05 * reach;
-            if let Some((t0, t1)) = clip_to_box(&c, &dip, -reach, reach, &lo_front, &hi_front) {
-                gizmos.line(v(&(c + dip * t0)), v(&(c + dip * t1)), colour);
-            }
+        for (k, [a, b]) in band_lines(band, st).iter().enumerate() {
+            gizmos.line(v(a), v(b), if k == 0 { orange } else { orange.with_alpha(0.5) });
         }
     }
     if let Some((c, half)) = lab.clip {
@@ -399,24 +372,6 @@ fn bounds(st: &SimState) -> (Vector3<f64>, Vector3<f64>) {
         hi = hi.sup(x);
     }
     if !lo.x.is_finite() { (Vector3::zeros(), Vector3::zeros()) } else { (lo, hi) }
-}
-
-/// The part [t0, t1] of the segment c + t·d, t in [t0, t1], inside the box [lo, hi]
-/// (Liang–Barsky); `None` when it misses the box. A direction component of 0 keeps the
-/// segment when c lies within that slab.
-pub fn clip_to_box(c: &Vector3<f64>, d: &Vector3<f64>, mut t0: f64, mut t1: f64, lo: &Vector3<f64>, hi: &Vector3<f64>) -> Option<(f64, f64)> {
-    for k in 0..3 {
-        if d[k].abs() < 1e-15 {
-            if c[k] < lo[k] - 1e-12 || c[k] > hi[k] + 1e-12 {
-                return None;
-            }
-            continue;
-        }
-        let (a, b) = ((lo[k] - c[k]) / d[k], (hi[k] - c[k]) / d[k]);
-        t0 = t0.max(a.min(b));
-        t1 = t1.min(a.max(b));
-    }
-    (t0 <= t1).then_some((t0, t1))
 }
 
 fn plane_axes(n: &Vector3<f64>) -> (Vector3<f64>, Vector3<f64>) {
