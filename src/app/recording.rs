@@ -22,6 +22,7 @@ use crate::app::runner::{DemClock, DemExperiment, DemSimulation, DemStatus, DemS
 use nalgebra::Vector3;
 
 use crate::analysis::band::BandReport;
+use crate::analysis::homogenisation::field::{OVERLAY_NORMS, RevRow, quantity};
 use crate::dem::{SimState, Simulation, WallShape};
 use crate::io::chart::{ColourRange, colour_map};
 use crate::io::scene::Scene;
@@ -65,6 +66,12 @@ pub const BAND_PLOTS: &str = "plots/band";
 /// Rotation axes of the band's grains per angle ψ from the dip, all magnitudes together
 /// (BarChart; the lab's polar histogram summed over |ϕ|).
 pub const POLARISATION: &str = "plots/polarisation";
+/// The REV-norm field (logged by the lab at each refresh while recording and colouring by a
+/// REV norm): Points3D at the REV centres coloured by the shown norm, with every overlay norm of
+/// HOMOGENISATION.md §6 as an extra value (their units in [`crate::analysis::homogenisation::field::QUANTITIES`]).
+pub const REV_FIELD: &str = "world/rev_field";
+/// Pinned REVs' norms: `plots/rev/<grain>/<norm>` for every overlay norm (SI).
+pub const PINNED_REVS: &str = "plots/rev";
 /// The name of the step timeline (sequence).
 pub const STEP: &str = "step";
 /// The name of the simulated-time timeline (seconds).
@@ -486,6 +493,39 @@ impl DemRecording {
             let nm = p.magnitude_edges_rad.len() - 1;
             let per_angle: Vec<f64> = p.counts.chunks(nm).map(|c| c.iter().map(|&k| f64::from(k)).sum()).collect();
             rec.log(POLARISATION, &rerun::BarChart::new(per_angle.as_slice())).map_err(|e| err(&e))?;
+        }
+        Ok(())
+    }
+}
+
+impl DemRecording {
+    /// Logs the REV field `rows` of the state of step `step` ([`REV_FIELD`]), coloured by
+    /// the norm `shown` over the robust range; REVs without averages are left out.
+    pub fn log_rev_field(&mut self, step: u64, rows: &[RevRow], shown: &str) -> Result<(), RecordingError> {
+        let err = |e: &dyn std::fmt::Display| RecordingError::Stream(e.to_string());
+        let q = quantity(shown).map_err(RecordingError::Stream)?;
+        let ok: Vec<&RevRow> = rows.iter().filter(|r| r.is_ok()).collect();
+        let values: Vec<f64> = ok.iter().map(|r| (q.get)(r)).collect();
+        let ((lo, hi), _) = ColourRange::ROBUST.of(&values).unwrap_or(((0.0, 0.0), false));
+        let colors: Vec<[u8; 3]> = values.iter().map(|&v| colour_map(if hi > lo { (v - lo) / (hi - lo) } else { 0.5 })).collect();
+        let points = rerun::Points3D::new(ok.iter().map(|r| r.position.map(|x| x as f32))).with_colors(colors);
+        let mut extras = rerun::AnyValues::default()
+            .with_component_from_data("id", Arc::new(Float64Array::from(ok.iter().map(|r| r.id as f64).collect::<Vec<_>>())));
+        for name in OVERLAY_NORMS {
+            let q = quantity(name).map_err(RecordingError::Stream)?;
+            extras = extras.with_component_from_data(*name, Arc::new(Float64Array::from(ok.iter().map(|r| (q.get)(r)).collect::<Vec<_>>())));
+        }
+        self.rec.set_time_sequence(STEP, step as i64);
+        self.rec.log(REV_FIELD, &[&points as &dyn AsComponents, &extras]).map_err(|e| err(&e))
+    }
+
+    /// Logs a pinned REV's overlay norms at step `step` ([`PINNED_REVS`]).
+    pub fn log_pinned_rev(&mut self, step: u64, row: &RevRow) -> Result<(), RecordingError> {
+        let err = |e: &dyn std::fmt::Display| RecordingError::Stream(e.to_string());
+        self.rec.set_time_sequence(STEP, step as i64);
+        for name in OVERLAY_NORMS {
+            let q = quantity(name).map_err(RecordingError::Stream)?;
+            self.rec.log(format!("{PINNED_REVS}/{}/{name}", row.id), &rerun::Scalars::single((q.get)(row))).map_err(|e| err(&e))?;
         }
         Ok(())
     }

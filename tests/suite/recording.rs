@@ -244,3 +244,34 @@ fn the_lab_s_band_is_recorded_with_its_figures_and_polarisation() {
     let polar = &got.entities[recording::POLARISATION];
     assert!(polar.components.iter().any(|c| c.starts_with("BarChart")), "{:?}", polar.components);
 }
+
+#[test]
+fn the_lab_s_rev_field_and_pinned_revs_are_recorded() {
+    use shearlab::analysis::homogenisation::field::{OVERLAY_NORMS, rev_field};
+    use shearlab::analysis::homogenisation::d50;
+    // The REV field of dense_box's first state (d_R = 2.5 d50; reference = current), logged as
+    // the lab logs it while colouring by a REV norm, and one REV pinned.
+    let scene = Scene::load(&root().join("scenes/dense_box.ron")).unwrap();
+    let sim = scene.build(1).unwrap();
+    let st = &sim.state;
+    let rows = rev_field(st, st, 2.5 * d50(st));
+    let ok: Vec<_> = rows.iter().filter(|r| r.is_ok()).collect();
+    assert!(ok.len() > rows.len() / 2, "{} of {} REVs built", ok.len(), rows.len());
+    let out = root().join("target/test-out/rec-rev");
+    let _ = std::fs::remove_dir_all(&out);
+    let rrd = out.join("rev.rrd");
+    let options = RecordingOptions { sink: Sink::File(rrd.clone()), every: 1, contact_every: 5, color_by: ColorBy::Speed };
+    let mut rec = recording::DemRecording::start(&scene, &sim, options).unwrap();
+    rec.log_rev_field(7, &rows, "couple").unwrap();
+    rec.log_pinned_rev(7, ok[0]).unwrap();
+    rec.finish().unwrap();
+    drop(rec);
+    let got = read_recording(&rrd).unwrap_or_else(|e| panic!("{e}"));
+    let field = &got.entities[recording::REV_FIELD];
+    assert_eq!(field.instances, vec![ok.len()], "one point per built REV");
+    for name in OVERLAY_NORMS {
+        assert!(field.components.contains(*name), "{name} missing: {:?}", field.components);
+    }
+    let couple = &got.entities[&format!("{}/{}/couple", recording::PINNED_REVS, ok[0].id)].scalars;
+    assert_eq!(couple, &vec![(7, ok[0].couple)]);
+}

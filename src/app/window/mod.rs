@@ -647,17 +647,34 @@ fn follow_run(
         // Pinned REVs follow the output rows.
         let size = lab.rev_size_d50;
         let reference = lab.reference_state.clone();
+        let mut failed = None;
         for (g, hist) in &mut lab.pinned {
             let ins = inspect::inspect(&reference, st, *g, size);
+            if let Some(rec) = recording.as_mut()
+                && let Err(e) = rec.log_pinned_rev(st.step, &ins.row)
+            {
+                failed = Some(e.to_string());
+            }
             hist.push((st.time, ins.row));
+        }
+        if failed.is_some() {
+            lab.message = failed;
         }
     }
     let _ = status;
     // The REV-norm colouring and the live band: computed on worker threads from copies of
     // the states, refreshed every REFRESH_EVERY while the state changes.
     let new_band = lab.band_job.poll();
-    if lab.rev_job.poll() | new_band {
+    let new_field = lab.rev_job.poll();
+    if new_field || new_band {
         lab.dirty = true;
+    }
+    if new_field
+        && let (Some(rec), Colouring::RevNorm(name)) = (recording.as_mut(), lab.colouring)
+        && let Some((step, rows)) = &lab.rev_job.last
+        && let Err(e) = rec.log_rev_field(*step, rows, name)
+    {
+        lab.message = Some(e.to_string());
     }
     // While recording, each refreshed band goes into the recording at its step.
     if new_band
