@@ -171,22 +171,30 @@ impl Plugin for RecordingPlugin {
     }
 }
 
-/// The default layout: the 3-D view beside energy, wall-force and contact plots.
+/// The default layout, the lab's: the 3-D view (grains, walls, bonds, membrane, band, REV
+/// field) beside the experiment's and the band's plots, the polarisation bar chart, and the
+/// energy, wall-force, bond and contact plots.
 fn blueprint() -> rerun::blueprint::Blueprint {
-    use rerun::blueprint::{Blueprint, Horizontal, Spatial3DView, TimeSeriesView, Vertical};
+    use rerun::blueprint::{BarChartView, Blueprint, Horizontal, Spatial3DView, TimeSeriesView, Vertical};
     Blueprint::new(
         Horizontal::new([
             Spatial3DView::new("grains").with_origin("/world").into(),
             Vertical::new([
-                TimeSeriesView::new("energy (J)").with_origin(format!("/{ENERGY}")).into(),
                 TimeSeriesView::new("experiment (SI)").with_origin(format!("/{EXPERIMENT}")).into(),
-                TimeSeriesView::new("bonds").with_origin(format!("/{BOND_COUNTS}")).into(),
+                TimeSeriesView::new("band").with_origin(format!("/{BAND_PLOTS}")).into(),
+                BarChartView::new("polarisation").with_origin(format!("/{POLARISATION}")).into(),
+                TimeSeriesView::new("pinned REVs").with_origin(format!("/{PINNED_REVS}")).into(),
+            ])
+            .into(),
+            Vertical::new([
+                TimeSeriesView::new("energy (J)").with_origin(format!("/{ENERGY}")).into(),
                 TimeSeriesView::new("wall forces (N)").with_origin(format!("/{WALL_FORCES}")).into(),
+                TimeSeriesView::new("bonds").with_origin(format!("/{BOND_COUNTS}")).into(),
                 TimeSeriesView::new("contacts").with_origin(format!("/{CONTACTS}")).into(),
             ])
             .into(),
         ])
-        .with_column_shares([3.0, 2.0]),
+        .with_column_shares([3.0, 2.0, 2.0]),
     )
 }
 
