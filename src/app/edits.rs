@@ -302,7 +302,9 @@ mod tests {
         let e = apply_edit(&mut sc, &mut sim, Some(&mut exp), Edit { field: EditField::StrainRate, value: 0.0 }).expect_err("zero rate");
         assert!(e.to_string().contains("must be non-zero and finite"), "{e}");
         apply_edit(&mut sc, &mut sim, Some(&mut exp), Edit { field: EditField::StrainRate, value: 2.0 }).expect("a rate");
-        assert!(exp.plan.stages.iter().any(|s| matches!(s, crate::lab::experiment::Stage::Load { strain_rate, .. } if *strain_rate == 2.0)));
+        assert!(
+            exp.plan.stages.iter().any(|s| matches!(s, crate::lab::experiment::Stage::Load { strain_rate, .. } if *strain_rate == 2.0))
+        );
         apply_edit(&mut sc, &mut sim, Some(&mut exp), Edit { field: EditField::ConfiningPressure, value: 2e5 }).expect("a pressure");
         assert!(exp.plan.stages.iter().any(|s| matches!(s, crate::lab::experiment::Stage::Confine { pressure, .. } if *pressure == 2e5)));
         let e = apply_edit(&mut sc, &mut sim, Some(&mut exp), Edit { field: EditField::ConfiningPressure, value: -1.0 })

@@ -464,7 +464,14 @@ pub fn band_lines(band: &BandReport, st: &SimState) -> Vec<[Vector3<f64>; 2]> {
 /// The part [t0, t1] of the segment c + t·d, t in [t0, t1], inside the box [lo, hi]
 /// (Liang–Barsky); `None` when it misses the box. A direction component of 0 keeps the
 /// segment when c lies within that slab.
-pub fn clip_to_box(c: &Vector3<f64>, d: &Vector3<f64>, mut t0: f64, mut t1: f64, lo: &Vector3<f64>, hi: &Vector3<f64>) -> Option<(f64, f64)> {
+pub fn clip_to_box(
+    c: &Vector3<f64>,
+    d: &Vector3<f64>,
+    mut t0: f64,
+    mut t1: f64,
+    lo: &Vector3<f64>,
+    hi: &Vector3<f64>,
+) -> Option<(f64, f64)> {
     for k in 0..3 {
         if d[k].abs() < 1e-15 {
             if c[k] < lo[k] - 1e-12 || c[k] > hi[k] + 1e-12 {
@@ -521,7 +528,8 @@ impl DemRecording {
             .with_component_from_data("id", Arc::new(Float64Array::from(ok.iter().map(|r| r.id as f64).collect::<Vec<_>>())));
         for name in OVERLAY_NORMS {
             let q = quantity(name).map_err(RecordingError::Stream)?;
-            extras = extras.with_component_from_data(*name, Arc::new(Float64Array::from(ok.iter().map(|r| (q.get)(r)).collect::<Vec<_>>())));
+            extras =
+                extras.with_component_from_data(*name, Arc::new(Float64Array::from(ok.iter().map(|r| (q.get)(r)).collect::<Vec<_>>())));
         }
         self.rec.set_time_sequence(STEP, step as i64);
         self.rec.log(REV_FIELD, &[&points as &dyn AsComponents, &extras]).map_err(|e| err(&e))

@@ -206,10 +206,7 @@ fn advance_simulation(
             break;
         }
         // Single steps asked for while paused are always taken; playing stops at the deadline.
-        if !control.paused
-            && k % DEADLINE_CHECK_STEPS == 0
-            && control.deadline.is_some_and(|d| Instant::now() >= d)
-        {
+        if !control.paused && k % DEADLINE_CHECK_STEPS == 0 && control.deadline.is_some_and(|d| Instant::now() >= d) {
             break;
         }
         if let Err(e) = sim.step() {

@@ -247,8 +247,8 @@ fn the_lab_s_band_is_recorded_with_its_figures_and_polarisation() {
 
 #[test]
 fn the_lab_s_rev_field_and_pinned_revs_are_recorded() {
-    use shearlab::analysis::homogenisation::field::{OVERLAY_NORMS, rev_field};
     use shearlab::analysis::homogenisation::d50;
+    use shearlab::analysis::homogenisation::field::{OVERLAY_NORMS, rev_field};
     // The REV field of dense_box's first state (d_R = 2.5 d50; reference = current), logged as
     // the lab logs it while colouring by a REV norm, and one REV pinned.
     let scene = Scene::load(&root().join("scenes/dense_box.ron")).unwrap();

@@ -20,8 +20,7 @@ use std::time::{Duration, Instant};
 use shearlab::app::window::fields::{COLOUR_BINS, bin_colour};
 
 fn xvfb_run() -> PathBuf {
-    let found = std::env::var_os("PATH")
-        .and_then(|p| std::env::split_paths(&p).map(|d| d.join("xvfb-run")).find(|p| p.is_file()));
+    let found = std::env::var_os("PATH").and_then(|p| std::env::split_paths(&p).map(|d| d.join("xvfb-run")).find(|p| p.is_file()));
     found.expect("xvfb-run not found: the window test needs Debian's xvfb and mesa-vulkan-drivers (.ci/run installs them)")
 }
 

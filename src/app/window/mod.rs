@@ -33,11 +33,11 @@ use bevy::window::{PresentMode, WindowResolution};
 
 use crate::analysis::homogenisation::field::{RevRow, rev_field};
 use crate::analysis::specimen_band::{BandScore, analyse_specimen_band, specimen_of};
-use crate::io::experiment_files::{EXPERIMENT_BOUNDARY_D50, ExperimentCsvRow, read_experiment_rows};
 use crate::app::recording::{DemRecording, RecordingOptions, RecordingPlugin, Sink};
 use crate::app::runner::{DemClock, DemControl, DemExperiment, DemPlugin, DemRecorder, DemRun, DemSimulation, DemStatus, DemSystems};
 use crate::dem::SimState;
 use crate::io::chart::ColourRange;
+use crate::io::experiment_files::{EXPERIMENT_BOUNDARY_D50, ExperimentCsvRow, read_experiment_rows};
 use crate::io::run_files::state_step;
 use crate::io::scene::Scene;
 use crate::lab::experiment::{Measurement, StageKind};
@@ -155,10 +155,8 @@ impl Replay {
     pub fn open(dir: &Path) -> Result<Replay, String> {
         let sd = dir.join("states");
         let entries = std::fs::read_dir(&sd).map_err(|e| format!("{}: {e} (a run made with --save-states K has one)", sd.display()))?;
-        let mut states: Vec<(u64, PathBuf)> = entries
-            .filter_map(|e| e.ok())
-            .filter_map(|e| state_step(&e.file_name().to_string_lossy()).map(|s| (s, e.path())))
-            .collect();
+        let mut states: Vec<(u64, PathBuf)> =
+            entries.filter_map(|e| e.ok()).filter_map(|e| state_step(&e.file_name().to_string_lossy()).map(|s| (s, e.path()))).collect();
         states.sort();
         if states.is_empty() {
             return Err(format!("{}: no saved states (state_<step>.json)", sd.display()));
@@ -404,14 +402,7 @@ pub fn run_lab(options: LabOptions) -> Result<(), String> {
         .add_systems(Startup, view::setup)
         .add_systems(
             Update,
-            (
-                handle_actions,
-                follow_run,
-                view::sync_grains,
-                view::draw_overlays,
-                view::orbit_camera,
-                view::pick_on_click,
-            )
+            (handle_actions, follow_run, view::sync_grains, view::draw_overlays, view::orbit_camera, view::pick_on_click)
                 .chain()
                 .after(DemSystems::Output),
         )
@@ -564,7 +555,10 @@ fn start_recording(world: &mut World) -> Result<(), String> {
 /// Closing the window (or the self-test's end) completes a recording in progress.
 fn finish_recording_on_exit(world: &mut World) {
     let exiting = world.resource::<Messages<AppExit>>().iter_current_update_messages().next().is_some();
-    if exiting && world.contains_resource::<DemRecording>() && let Err(e) = stop_recording(world) {
+    if exiting
+        && world.contains_resource::<DemRecording>()
+        && let Err(e) = stop_recording(world)
+    {
         error!("{e}");
     }
 }

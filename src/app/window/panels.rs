@@ -280,7 +280,9 @@ fn status_section(
         let stage = e.0.stage();
         let name = stage.map_or("done", |s| s.kind().name());
         let progress = match stage {
-            Some(Stage::Load { until_strain, .. }) => format!(" — ε_a {:.3} % of {:.1} %", e.0.last().axial_strain * 100.0, until_strain * 100.0),
+            Some(Stage::Load { until_strain, .. }) => {
+                format!(" — ε_a {:.3} % of {:.1} %", e.0.last().axial_strain * 100.0, until_strain * 100.0)
+            }
             _ => String::new(),
         };
         ui.label(format!("stage {}/{}: {name}{progress}", (e.0.stage_index() + 1).min(e.0.plan.stages.len()), e.0.plan.stages.len()));
@@ -536,7 +538,8 @@ fn polar_histogram(ui: &mut egui::Ui, p: &crate::analysis::band::Polarisation) {
         }
     }
     ui.painter().circle_stroke(c, size * 0.5 - 2.0, egui::Stroke::new(1.0, egui::Color32::GRAY));
-    ui.painter().line_segment([c - egui::vec2(0.0, size * 0.5), c + egui::vec2(0.0, size * 0.5)], egui::Stroke::new(1.0, egui::Color32::DARK_GRAY));
+    ui.painter()
+        .line_segment([c - egui::vec2(0.0, size * 0.5), c + egui::vec2(0.0, size * 0.5)], egui::Stroke::new(1.0, egui::Color32::DARK_GRAY));
 }
 
 fn inspector_section(ui: &mut egui::Ui, lab: &mut Lab, ui_state: &mut PanelState, st: &crate::dem::SimState) {
@@ -618,13 +621,21 @@ fn plots(ui: &mut egui::Ui, lab: &Lab) {
     let width = (ui.available_width() / 4.0 - 8.0).max(120.0);
     let height = (ui.available_height() - 8.0).max(80.0);
     let legend = || Legend::default().position(egui_plot::Corner::LeftTop).background_alpha(0.5);
-    let series = |f: &dyn Fn(&super::PlotRow) -> Option<[f64; 2]>| -> PlotPoints<'static> { PlotPoints::from(h.iter().filter_map(f).collect::<Vec<_>>()) };
+    let series = |f: &dyn Fn(&super::PlotRow) -> Option<[f64; 2]>| -> PlotPoints<'static> {
+        PlotPoints::from(h.iter().filter_map(f).collect::<Vec<_>>())
+    };
     ui.horizontal(|ui| {
         Plot::new("stress_strain").width(width).height(height).x_axis_label("ε_a [%]").y_axis_label("σ_a [MPa]").show(ui, |p| {
-            p.line(Line::new("axial stress", series(&|r| r.measurement.filter(|_| r.loading).map(|m| [m.axial_strain * 100.0, m.axial_stress * 1e-6]))));
+            p.line(Line::new(
+                "axial stress",
+                series(&|r| r.measurement.filter(|_| r.loading).map(|m| [m.axial_strain * 100.0, m.axial_stress * 1e-6])),
+            ));
         });
         Plot::new("volumetric").width(width).height(height).x_axis_label("ε_a [%]").y_axis_label("ε_v [%]").show(ui, |p| {
-            p.line(Line::new("volumetric strain", series(&|r| r.measurement.filter(|_| r.loading).map(|m| [m.axial_strain * 100.0, m.volumetric_strain * 100.0]))));
+            p.line(Line::new(
+                "volumetric strain",
+                series(&|r| r.measurement.filter(|_| r.loading).map(|m| [m.axial_strain * 100.0, m.volumetric_strain * 100.0])),
+            ));
         });
         Plot::new("energies").width(width).height(height).legend(legend()).x_axis_label("t [s]").y_axis_label("J").show(ui, |p| {
             p.line(Line::new("kinetic", series(&|r| Some([r.time, r.kinetic]))));

@@ -16,8 +16,8 @@ use bevy::render::view::screenshot::{Screenshot, ScreenshotCaptured};
 use bevy::window::PrimaryWindow;
 use serde::Serialize;
 
-use super::{Lab, LabAction};
 use super::view::{Grain, ViewFrame};
+use super::{Lab, LabAction};
 use crate::app::runner::{DemControl, DemSimulation, DemStatus};
 use crate::io::atomic::write_atomic;
 
@@ -34,7 +34,10 @@ enum Phase {
     Shot,
     Saving(u32),
     /// Reset pressed: frames drawn while the scene is rebuilt on its worker thread.
-    Resetting { frames: u32, seen_loading: bool },
+    Resetting {
+        frames: u32,
+        seen_loading: bool,
+    },
 }
 
 #[derive(Resource)]
