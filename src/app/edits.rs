@@ -15,7 +15,7 @@ use bevy::prelude::*;
 use serde::de::DeserializeOwned;
 
 use crate::app::runner::{DemExperiment, DemRecorder, DemSimulation, DemSystems};
-use crate::dem::{PairTable, SimError, Simulation};
+use crate::dem::Simulation;
 use crate::io::atomic::write_atomic;
 use crate::io::scene::{DampingSpec, Dim, NonNegative, Positive, Restitution, Scene, SceneError, StageSpec};
 use crate::lab::experiment::Experiment;
@@ -160,17 +160,7 @@ pub fn apply_edit(
             };
             let mut materials = sim.state.materials.clone();
             materials[material] = edited.materials()[material].clone();
-            let table = PairTable::build(&materials);
-            let mut probe = sim.state.clone();
-            probe.materials = materials.clone();
-            if let Some(limit) = crate::dem::timestep::critical_time_step(&probe, &table).smallest()
-                && sim.state.dt > limit.dt
-                && !sim.state.allow_above_critical
-            {
-                let e = SimError::TimeStepAboveCritical { dt: sim.state.dt, critical: limit.dt, mode: limit.mode };
-                return Err(refuse(scene, &field, e.to_string()));
-            }
-            sim.set_materials(materials);
+            sim.try_set_materials(materials).map_err(|e| refuse(scene, &field, e.to_string()))?;
         }
         EditField::StrainRate => {
             if let Some(exp) = experiment.as_mut() {

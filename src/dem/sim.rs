@@ -579,13 +579,7 @@ impl Simulation {
                 )));
             }
         }
-        let critical = critical_time_step(&state, &table);
-        if let Some(limit) = critical.smallest()
-            && state.dt > limit.dt
-            && !state.allow_above_critical
-        {
-            return Err(SimError::TimeStepAboveCritical { dt: state.dt, critical: limit.dt, mode: limit.mode });
-        }
+        check_time_step(&state, &table)?;
         let pool = if threads > 1 {
             let pool =
                 rayon::ThreadPoolBuilder::new().num_threads(threads).build().map_err(|e| SimError::Invalid(format!("thread pool: {e}")))?;
@@ -630,6 +624,19 @@ impl Simulation {
             sim.state.energy.initial = sim.state.energy.mechanical();
         }
         Ok(sim)
+    }
+
+    /// Replaces the materials as [`Simulation::set_materials`] does, unless the time step is
+    /// then above the new critical one ([`check_time_step`]); on that error nothing changes.
+    pub fn try_set_materials(&mut self, materials: Vec<Material>) -> Result<(), SimError> {
+        let old = std::mem::replace(&mut self.state.materials, materials);
+        let table = PairTable::build(&self.state.materials);
+        if let Err(e) = check_time_step(&self.state, &table) {
+            self.state.materials = old;
+            return Err(e);
+        }
+        self.ws.table = table;
+        Ok(())
     }
 
     /// The critical time steps of the current state.
@@ -1260,6 +1267,17 @@ impl Simulation {
             });
         }
         Ok(())
+    }
+}
+
+/// Refuses a time step above the smallest critical step of `state` under `table`, unless the
+/// state allows it (a stability study).
+pub fn check_time_step(state: &SimState, table: &PairTable) -> Result<(), SimError> {
+    match critical_time_step(state, table).smallest() {
+        Some(limit) if state.dt > limit.dt && !state.allow_above_critical => {
+            Err(SimError::TimeStepAboveCritical { dt: state.dt, critical: limit.dt, mode: limit.mode })
+        }
+        _ => Ok(()),
     }
 }
 

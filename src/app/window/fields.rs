@@ -62,35 +62,19 @@ impl GrainField {
     }
 }
 
-/// The state fields are measured from: positions, rotations and dissipation at one step.
-#[derive(Debug, Clone, PartialEq)]
-pub struct FieldReference {
-    pub step: u64,
-    pub position: Vec<Vector3<f64>>,
-    pub rotation: Vec<Vector3<f64>>,
-    pub dissipated: Vec<f64>,
-}
-
-impl FieldReference {
-    pub fn of(st: &SimState) -> Self {
-        let p = &st.particles;
-        Self { step: st.step, position: p.position.clone(), rotation: p.rotation.clone(), dissipated: p.dissipated.clone() }
-    }
-}
-
 /// The values of `field` for every particle of `st`, measured from `reference` (grains the
 /// reference lacks read as at rest there).
-pub fn field_values(field: GrainField, st: &SimState, reference: &FieldReference) -> Vec<f64> {
-    let p = &st.particles;
+pub fn field_values(field: GrainField, st: &SimState, reference: &SimState) -> Vec<f64> {
+    let (p, r) = (&st.particles, &reference.particles);
     let n = p.len();
     let since = |v: &[Vector3<f64>], r: &[Vector3<f64>], i: usize| v[i] - r.get(i).copied().unwrap_or(v[i]);
     match field {
-        GrainField::Rotation => (0..n).map(|i| since(&p.rotation, &reference.rotation, i).norm()).collect(),
-        GrainField::RotationAboutDepth => (0..n).map(|i| since(&p.rotation, &reference.rotation, i).y).collect(),
-        GrainField::Displacement => (0..n).map(|i| since(&p.position, &reference.position, i).norm()).collect(),
+        GrainField::Rotation => (0..n).map(|i| since(&p.rotation, &r.rotation, i).norm()).collect(),
+        GrainField::RotationAboutDepth => (0..n).map(|i| since(&p.rotation, &r.rotation, i).y).collect(),
+        GrainField::Displacement => (0..n).map(|i| since(&p.position, &r.position, i).norm()).collect(),
         GrainField::Speed => p.velocity.iter().map(|v| v.norm()).collect(),
         GrainField::Spin => p.angular_velocity.iter().map(|w| w.norm()).collect(),
-        GrainField::Dissipated => (0..n).map(|i| p.dissipated[i] - reference.dissipated.get(i).copied().unwrap_or(0.0)).collect(),
+        GrainField::Dissipated => (0..n).map(|i| p.dissipated[i] - r.dissipated.get(i).copied().unwrap_or(0.0)).collect(),
         GrainField::BrokenBonds => {
             let mut intact = vec![0u32; n];
             for b in &st.bonds.bonds {
@@ -157,7 +141,7 @@ mod tests {
     fn rotation_fields_are_measured_from_the_reference_and_the_signed_one_keeps_its_sign() {
         let mut st = two_grains();
         st.particles.rotation[0] = Vector3::new(0.0, 5.0, 0.0);
-        let reference = FieldReference::of(&st);
+        let reference = st.clone();
         st.particles.rotation[0] = Vector3::new(0.0, 5.0 - 0.3, 0.4);
         st.particles.rotation[1] = Vector3::new(0.0, 0.2, 0.0);
         let mag = field_values(GrainField::Rotation, &st, &reference);
@@ -189,7 +173,7 @@ mod tests {
     fn broken_bond_fraction_counts_broken_over_all_bonds_of_a_grain() {
         let mut st = two_grains();
         st.bonds.broken_per_grain = vec![1, 0];
-        let reference = FieldReference::of(&st);
+        let reference = st.clone();
         let f = field_values(GrainField::BrokenBonds, &st, &reference);
         assert_eq!(f, vec![1.0, 0.0]);
     }

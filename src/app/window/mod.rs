@@ -38,10 +38,11 @@ use crate::app::runner::{DemClock, DemControl, DemExperiment, DemPlugin, DemReco
 use crate::dem::SimState;
 use crate::io::chart::ColourRange;
 use crate::io::experiment_files::{EXPERIMENT_BOUNDARY_D50, ExperimentCsvRow, read_experiment_rows};
-use crate::io::run_files::state_step;
+use crate::io::run_files::state_file;
 use crate::io::scene::Scene;
+use crate::io::study_files::saved_steps;
 use crate::lab::experiment::{Measurement, StageKind};
-use fields::{Binned, FieldReference, GrainField};
+use fields::{Binned, GrainField};
 use inspect::Inspection;
 
 /// How the lab starts.
@@ -142,25 +143,19 @@ pub enum LabAction {
     Record(bool),
 }
 
-/// A run folder opened for replay: its saved states, in step order.
+/// A run folder opened for replay: the steps of its saved states, ascending.
 #[derive(Debug, Clone)]
 pub struct Replay {
     pub dir: PathBuf,
-    pub states: Vec<(u64, PathBuf)>,
+    pub states: Vec<u64>,
     pub current: usize,
 }
 
 impl Replay {
-    /// Lists `dir/states/state_<step>.json`; an error names the folder when there are none.
+    /// Lists `dir/states/state_<step>.json` ([`saved_steps`]); an error names the folder
+    /// when there are none.
     pub fn open(dir: &Path) -> Result<Replay, String> {
-        let sd = dir.join("states");
-        let entries = std::fs::read_dir(&sd).map_err(|e| format!("{}: {e} (a run made with --save-states K has one)", sd.display()))?;
-        let mut states: Vec<(u64, PathBuf)> =
-            entries.filter_map(|e| e.ok()).filter_map(|e| state_step(&e.file_name().to_string_lossy()).map(|s| (s, e.path()))).collect();
-        states.sort();
-        if states.is_empty() {
-            return Err(format!("{}: no saved states (state_<step>.json)", sd.display()));
-        }
+        let states = saved_steps(dir).map_err(|e| e.to_string())?;
         Ok(Replay { dir: dir.into(), states, current: 0 })
     }
 }
@@ -249,9 +244,8 @@ pub struct Lab {
     /// Show only grains with |y − centre| < half (m): a slab through a cylinder or a
     /// plane-strain specimen.
     pub clip: Option<(f64, f64)>,
-    /// Reference of the fields: the start of loading once it has begun, else the first state.
-    pub reference: FieldReference,
-    /// The whole state at the reference (the REV kinematics need it).
+    /// The reference of the fields and the REV kinematics: the state at the start of loading
+    /// once it has begun, else the first state.
     pub reference_state: SimState,
     pub inspection: Option<Inspection>,
     /// Pinned REVs: grain and the history of (time, norm row).
@@ -300,7 +294,6 @@ impl Lab {
             show_membrane: true,
             show_walls: true,
             clip: None,
-            reference: FieldReference::of(st),
             reference_state: st.clone(),
             inspection: None,
             pinned: vec![],
@@ -327,7 +320,6 @@ impl Lab {
 
     /// Forgets what belonged to the previous run.
     fn restart(&mut self, st: &SimState) {
-        self.reference = FieldReference::of(st);
         self.reference_state = st.clone();
         self.inspection = None;
         self.pinned.clear();
@@ -354,16 +346,15 @@ pub fn run_dir(out_root: &Path, scene: &Path) -> PathBuf {
 }
 
 /// Builds the run of `scene` for the lab (paused, no exit at the end).
-fn lab_run(scene_path: &Path, out_root: &Path, threads: usize) -> Result<(DemRun, Scene), String> {
+fn lab_run(scene_path: &Path, out_root: &Path, threads: usize) -> Result<DemRun, String> {
     let scene = Scene::load(scene_path).map_err(|e| e.to_string())?;
     let out = run_dir(out_root, scene_path);
-    let run = DemRun::new(&scene, &out, threads, false).map_err(|e| e.to_string())?;
-    Ok((run, scene))
+    DemRun::new(&scene, &out, threads, false).map_err(|e| e.to_string())
 }
 
 /// Opens the lab window and runs until it is closed (or the self-test ends).
 pub fn run_lab(options: LabOptions) -> Result<(), String> {
-    let (run, _) = lab_run(&options.scene, &options.out_root, options.threads)?;
+    let run = lab_run(&options.scene, &options.out_root, options.threads)?;
     let self_test = options.self_test.clone();
     let mut app = App::new();
     app.add_plugins(DefaultPlugins.set(WindowPlugin {
@@ -496,7 +487,7 @@ fn handle_actions(world: &mut World) {
                 let (tx, rx) = mpsc::channel();
                 let job_path = path.clone();
                 std::thread::spawn(move || {
-                    let _ = tx.send(lab_run(&job_path, &out_root, threads).map(|(run, _)| run));
+                    let _ = tx.send(lab_run(&job_path, &out_root, threads));
                 });
                 world.resource_mut::<Lab>().loading = Some((path, std::sync::Mutex::new(rx)));
                 continue;
@@ -577,7 +568,7 @@ fn stop_recording(world: &mut World) -> Result<(), String> {
 /// first saved state.
 fn replay_reference(r: &Replay) -> Result<SimState, String> {
     let (step, _) = crate::io::study_files::reference_step(&r.dir, None).map_err(|e| e.to_string())?;
-    let step = if r.states.iter().any(|(s, _)| *s == step) { step } else { r.states[0].0 };
+    let step = if r.states.contains(&step) { step } else { r.states[0] };
     crate::io::study_files::load_state(&r.dir, step).map_err(|e| e.to_string())
 }
 
@@ -586,8 +577,8 @@ fn seek(world: &mut World, k: usize) -> Result<(), String> {
     let (dir, step, path, threads) = {
         let lab = world.resource::<Lab>();
         let r = lab.replay.as_ref().ok_or("no replay is open")?;
-        let (step, path) = r.states.get(k).ok_or_else(|| format!("no saved state {k} (the replay has {})", r.states.len()))?;
-        (r.dir.clone(), *step, path.clone(), lab.options.threads)
+        let step = *r.states.get(k).ok_or_else(|| format!("no saved state {k} (the replay has {})", r.states.len()))?;
+        (r.dir.clone(), step, state_file(&r.dir, step), lab.options.threads)
     };
     let st = crate::io::study_files::load_state(&dir, step).map_err(|e| e.to_string())?;
     let sim = crate::dem::Simulation::new(st, threads).map_err(|e| format!("{}: {e}", path.display()))?;
@@ -608,18 +599,16 @@ fn follow_run(
     mut lab: ResMut<Lab>,
     sim: Res<DemSimulation>,
     clock: Res<DemClock>,
-    status: Res<DemStatus>,
     experiment: Option<Res<DemExperiment>>,
     mut recording: Option<ResMut<DemRecording>>,
 ) {
     let st = &sim.0.state;
     if let Some(exp) = experiment.as_ref()
         && let Some(load) = exp.0.load_start_step()
-        && lab.reference.step != load
+        && lab.reference_state.step != load
         && st.step >= load
         && lab.replay.is_none()
     {
-        lab.reference = FieldReference::of(st);
         lab.reference_state = st.clone();
         lab.dirty = true;
     }
@@ -655,7 +644,6 @@ fn follow_run(
             lab.message = failed;
         }
     }
-    let _ = status;
     // The REV-norm colouring and the live band: computed on worker threads from copies of
     // the states, refreshed every REFRESH_EVERY while the state changes.
     let new_band = lab.band_job.poll();
@@ -684,7 +672,7 @@ fn follow_run(
         lab.rev_job.start_if_due(st.step, REFRESH_EVERY, move || rev_field(&reference, &current, d_r));
     }
     let loading = experiment.as_ref().is_some_and(|e| e.0.load_start_step().is_some_and(|l| st.step > l));
-    if (loading || lab.replay.is_some()) && lab.reference.step < st.step {
+    if (loading || lab.replay.is_some()) && lab.reference_state.step < st.step {
         let (reference, current) = (lab.reference_state.clone(), st.clone());
         lab.band_job.start_if_due(st.step, REFRESH_EVERY, move || live_band(&reference, &current));
     }
@@ -719,7 +707,7 @@ mod tests {
             std::fs::write(crate::io::run_files::state_file(&dir, step), "{}").expect("write");
         }
         let r = Replay::open(&dir).expect("states");
-        assert_eq!(r.states.iter().map(|s| s.0).collect::<Vec<_>>(), vec![10, 200, 3000]);
+        assert_eq!(r.states, vec![10, 200, 3000]);
         let empty = std::env::temp_dir().join(format!("shearlab_replay_empty_{}", std::process::id()));
         std::fs::create_dir_all(&empty).expect("temp dir");
         let e = Replay::open(&empty).expect_err("no states folder");

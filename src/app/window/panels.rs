@@ -219,7 +219,7 @@ fn run_section(ui: &mut egui::Ui, lab: &mut Lab, control: &mut DemControl, statu
         if ui.add(egui::Slider::new(&mut k, 0..=last).text("state")).changed() {
             lab.pending.push(LabAction::Seek(k));
         }
-        ui.label(format!("step {}", r.states[r.current].0));
+        ui.label(format!("step {}", r.states[r.current]));
         if ui.button("Back to the scene").clicked() {
             lab.pending.push(LabAction::Reset);
         }

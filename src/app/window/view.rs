@@ -172,7 +172,7 @@ pub fn shown(lab: &Lab, st: &SimState, i: usize) -> bool {
 /// grains it has no row for).
 pub fn colour_values(lab: &Lab, st: &SimState) -> Vec<f64> {
     match lab.colouring {
-        Colouring::Field(f) => field_values(f, st, &lab.reference),
+        Colouring::Field(f) => field_values(f, st, &lab.reference_state),
         Colouring::RevNorm(name) => {
             let mut v = vec![f64::NAN; st.particles.len()];
             if let (Some((_, rows)), Ok(q)) = (&lab.rev_job.last, quantity(name)) {
