@@ -16,6 +16,7 @@
 //! depend on how steps fall into ticks: outputs are taken at fixed simulated times.
 
 use std::path::{Path, PathBuf};
+use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 use bevy::app::AppExit;
@@ -23,7 +24,8 @@ use bevy::prelude::*;
 use bevy::time::TimeUpdateStrategy;
 use indicatif::{ProgressBar, ProgressStyle};
 
-use crate::dem::Simulation;
+use crate::dem::sim::StepStats;
+use crate::dem::{SimState, Simulation};
 use crate::io::experiment_files::ExperimentFiles;
 use crate::io::run_files::{RunOutputs, RunSummary, write_state};
 use crate::io::scene::{Scene, SceneError};
@@ -82,6 +84,10 @@ pub struct DemControl {
     pub deadline: Option<Instant>,
     /// Send `AppExit` when the run ends (headless); the lab keeps its window open.
     pub exit_when_finished: bool,
+    /// Write the end of the run (band analysis, charts, summary) on a worker thread; the
+    /// lab sets it so that no frame waits on them. [`DemStatus::writing_outputs`] is true
+    /// until they are written, then `summary` (or `error`) is set.
+    pub end_outputs_off_thread: bool,
 }
 
 /// Steps between two reads of the clock against [`DemControl::deadline`] (a step of a
@@ -90,7 +96,14 @@ pub const DEADLINE_CHECK_STEPS: u64 = 8;
 
 impl Default for DemControl {
     fn default() -> Self {
-        Self { paused: false, single_steps: 0, max_steps_per_tick: 100_000, deadline: None, exit_when_finished: true }
+        Self {
+            paused: false,
+            single_steps: 0,
+            max_steps_per_tick: 100_000,
+            deadline: None,
+            exit_when_finished: true,
+            end_outputs_off_thread: false,
+        }
     }
 }
 
@@ -106,6 +119,9 @@ pub struct DemStatus {
     /// Wall-clock seconds spent stepping so far (the physics' share of a window's frames).
     pub step_seconds: f64,
     pub finished: bool,
+    /// The end-of-run outputs are being written off the frame thread (see
+    /// [`DemControl::end_outputs_off_thread`]).
+    pub writing_outputs: bool,
     pub error: Option<String>,
     /// The summary, once finished.
     pub summary: Option<RunSummary>,
@@ -145,6 +161,8 @@ pub struct DemRecorder {
     started: Instant,
     /// The progress bar (indicatif: drawn on a terminal, silent otherwise) and its last update.
     progress: Option<(ProgressBar, Instant)>,
+    /// The end-of-run writer, while it runs off the frame thread: the summary and the error.
+    end_writer: Option<JoinHandle<(Option<RunSummary>, Option<String>)>>,
 }
 
 impl DemRecorder {
@@ -178,7 +196,7 @@ impl Plugin for DemPlugin {
                     apply_controls.in_set(DemSystems::SyncIn),
                     advance_simulation.in_set(DemSystems::Step),
                     publish_status.in_set(DemSystems::WriteBack),
-                    write_outputs.in_set(DemSystems::Output),
+                    (write_outputs, collect_run_end).chain().in_set(DemSystems::Output),
                 ),
             );
     }
@@ -282,28 +300,89 @@ pub fn write_outputs(
         show_progress(bar, sim, &clock, wall, ending);
     }
     if ending || status.error.is_some() {
-        let threads = rec.threads;
         let rec = &mut *rec;
-        let mut outputs = rec.outputs.take().expect("outputs are finished once");
-        if let (Some(exp), Some(Some(files))) = (experiment.as_ref(), experiment_files.as_mut().map(|f| f.0.take())) {
-            match files.finish(&exp.0, &sim.state, status.error.as_deref()) {
-                Ok(files) => outputs.add_outputs(files),
-                Err(e) => {
-                    status.error.get_or_insert(format!("writing the experiment outputs: {e}"));
-                }
-            }
-        }
-        match outputs.finish(&rec.scene, sim, wall, threads, status.error.clone()) {
-            Ok(summary) => status.summary = Some(summary),
-            Err(e) => {
-                status.error.get_or_insert(format!("writing outputs: {e}"));
-            }
-        }
+        let outputs = rec.outputs.take().expect("outputs are finished once");
+        let files = experiment_files.as_mut().and_then(|f| f.0.take());
+        let exp = experiment.as_ref().map(|e| &e.0);
+        let (wall, threads) = (wall, rec.threads);
         status.finished = true;
-        if control.exit_when_finished {
-            exit.write(if status.error.is_some() { AppExit::error() } else { AppExit::Success });
+        if control.end_outputs_off_thread {
+            // The band analysis and the charts take seconds on a large specimen: a window
+            // must not stall on them. The writer owns copies of what it reads.
+            let (scene, st, stats, error) = (rec.scene.clone(), sim.state.clone(), sim.stats().clone(), status.error.clone());
+            let files = files.zip(exp.cloned());
+            rec.end_writer = Some(std::thread::spawn(move || {
+                let (files, exp) = files.map_or((None, None), |(f, e)| (Some(f), Some(e)));
+                write_run_end(outputs, files.zip(exp.as_ref()), &scene, &st, &stats, wall, threads, error)
+            }));
+            status.writing_outputs = true;
+        } else {
+            let (summary, error) =
+                write_run_end(outputs, files.zip(exp), &rec.scene, &sim.state, sim.stats(), wall, threads, status.error.clone());
+            conclude(&mut status, summary, error, &control, &mut exit);
         }
     }
+}
+
+/// What the end of a run writes: the experiment's files (charts, band analysis,
+/// `experiment.json`), then the streams' renames and `summary.json`. Returns the summary and
+/// the run's error, if any (the one it ended with, or the first write that failed).
+#[allow(clippy::too_many_arguments)]
+fn write_run_end(
+    mut outputs: RunOutputs,
+    experiment: Option<(ExperimentFiles, &Experiment)>,
+    scene: &Scene,
+    st: &SimState,
+    stats: &StepStats,
+    wall: f64,
+    threads: usize,
+    mut error: Option<String>,
+) -> (Option<RunSummary>, Option<String>) {
+    if let Some((files, exp)) = experiment {
+        match files.finish(exp, st, error.as_deref()) {
+            Ok(files) => outputs.add_outputs(files),
+            Err(e) => {
+                error.get_or_insert(format!("writing the experiment outputs: {e}"));
+            }
+        }
+    }
+    match outputs.finish(scene, st, stats, wall, threads, error.clone()) {
+        Ok(summary) => (Some(summary), error),
+        Err(e) => (None, Some(error.unwrap_or(format!("writing outputs: {e}")))),
+    }
+}
+
+/// Publishes the end of the run and, headless, ends the app.
+fn conclude(
+    status: &mut DemStatus,
+    summary: Option<RunSummary>,
+    error: Option<String>,
+    control: &DemControl,
+    exit: &mut MessageWriter<AppExit>,
+) {
+    status.summary = summary;
+    status.error = error;
+    status.writing_outputs = false;
+    if control.exit_when_finished {
+        exit.write(if status.error.is_some() { AppExit::error() } else { AppExit::Success });
+    }
+}
+
+/// Takes the result of an end-of-run writer started off the frame thread, once it is done.
+fn collect_run_end(
+    mut rec: ResMut<DemRecorder>,
+    mut status: ResMut<DemStatus>,
+    control: Res<DemControl>,
+    mut exit: MessageWriter<AppExit>,
+) {
+    if !rec.end_writer.as_ref().is_some_and(|h| h.is_finished()) {
+        return;
+    }
+    let (summary, error) = match rec.end_writer.take().expect("checked above").join() {
+        Ok(r) => r,
+        Err(_) => (None, Some("the end-of-run writer panicked; the run's outputs are incomplete".to_string())),
+    };
+    conclude(&mut status, summary, error, &control, &mut exit);
 }
 
 /// Progress in thousandths of the simulated duration.
@@ -367,6 +446,7 @@ impl DemRun {
                 threads,
                 started: Instant::now(),
                 progress: progress.then(|| (progress_bar(), Instant::now())),
+                end_writer: None,
             },
             experiment,
         })

@@ -13,6 +13,7 @@ use std::path::{Path, PathBuf};
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 
+use crate::dem::sim::StepStats;
 use crate::dem::timestep::CriticalStep;
 use crate::dem::{SimState, Simulation};
 use crate::io::atomic::write_atomic;
@@ -277,7 +278,8 @@ impl RunOutputs {
     pub fn finish(
         self,
         scene: &Scene,
-        sim: &Simulation,
+        st: &SimState,
+        stats: &StepStats,
         wall_seconds: f64,
         threads: usize,
         error: Option<String>,
@@ -315,7 +317,6 @@ impl RunOutputs {
                 Err(e) => eprintln!("warning: {e}"),
             }
         }
-        let st = &sim.state;
         let (contacts, wall_contacts) = st.contact_count();
         let smallest = self.critical.smallest();
         let summary = RunSummary {
@@ -340,8 +341,8 @@ impl RunOutputs {
             energy_balance_residual: st.energy.balance_residual(),
             contacts,
             wall_contacts,
-            neighbour_rebuilds: sim.stats().rebuilds,
-            dashpot_sweeps_per_step: if st.step > 0 { sim.stats().dashpot_sweeps as f64 / st.step as f64 } else { 0.0 },
+            neighbour_rebuilds: stats.rebuilds,
+            dashpot_sweeps_per_step: if st.step > 0 { stats.dashpot_sweeps as f64 / st.step as f64 } else { 0.0 },
             status: if error.is_some() { "failed".into() } else { "completed".into() },
             error,
             outputs,

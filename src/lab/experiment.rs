@@ -265,7 +265,9 @@ impl StrengthAngles {
     }
 }
 
-/// The running experiment.
+/// The running experiment (cloned for the end-of-run writer, which may run off the frame
+/// thread).
+#[derive(Clone)]
 pub struct Experiment {
     pub plan: ExperimentPlan,
     current: usize,

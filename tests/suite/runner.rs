@@ -259,3 +259,86 @@ fn a_damaged_saved_state_is_refused_when_read_back() {
     let pair = damage(&|v| v["pairs"][0]["j"] = serde_json::json!(1_000_000));
     assert!(pair.contains("pair contact") && pair.contains("1000000"), "{pair}");
 }
+
+#[test]
+fn an_end_written_off_the_frame_thread_equals_the_inline_end() {
+    // The lab writes a run's end (charts, band analysis, experiment.json, summary) on a worker
+    // so that no frame waits on it: the files must be those the headless runner writes, and
+    // the status must say "writing" until the summary arrives. A 200-grain cylinder with a short
+    // relaxation and a short load, so that every experiment output is written.
+    let text = r#"(
+    version: 1,
+    units: Thesis,
+    materials: [
+        (name: "quartz", density: 1.5, youngs_modulus: 94000, poisson_ratio: 0.1, normal_damping: Restitution(0.5)),
+        (name: "steel", density: 7.8e-3, youngs_modulus: 210000, poisson_ratio: 0.3, rigid: true),
+    ],
+    specimen: (shape: Cylinder(diameter: 3.06, height: 6.1), count: 200, material: "quartz", wall_material: "steel", drive: Layers(thickness: 0.5)),
+    stages: [
+        Relax(damping: 50, energy_ratio: 1e-2, max_duration: 2),
+        Load(strain_rate: 0.005, until_strain: 0.002),
+    ],
+    time_step: FractionOfCritical(0.5),
+    duration: 50,
+    output_interval: 0.05,
+)"#;
+    let scene = Scene::parse(&root().join("scenes/end_off_thread.ron"), text.to_string()).unwrap();
+    let run = |name: &str, off_thread: bool| -> (PathBuf, bool) {
+        let out = out_dir(name);
+        let mut app = headless_app(&scene, &out, 1, false).unwrap();
+        shearlab::app::runner::finish_plugins(&mut app);
+        app.world_mut().resource_mut::<DemControl>().end_outputs_off_thread = off_thread;
+        let mut seen_writing = false;
+        for _ in 0..100_000 {
+            app.update();
+            let status = app.world().resource::<DemStatus>();
+            seen_writing |= status.writing_outputs;
+            if status.finished && !status.writing_outputs {
+                break;
+            }
+        }
+        let status = app.world().resource::<DemStatus>();
+        assert!(status.finished && status.error.is_none(), "{:?}", status.error);
+        let summary = status.summary.as_ref().expect("the summary arrives");
+        assert!(summary.outputs.iter().any(|o| o == "experiment.json"), "{:?}", summary.outputs);
+        (out, seen_writing)
+    };
+    let (inline, inline_writing) = run("end-inline", false);
+    let (worker, worker_writing) = run("end-off-thread", true);
+    assert!(!inline_writing && worker_writing, "only the worker's run is seen writing");
+    let files = |d: &Path| -> Vec<String> {
+        let mut v: Vec<String> = std::fs::read_dir(d).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().into_owned()).collect();
+        v.sort();
+        v
+    };
+    assert_eq!(files(&inline), files(&worker));
+    let json = |d: &Path, name: &str, wall: &[&str]| {
+        let mut v: serde_json::Value = serde_json::from_slice(&read(d, name)).unwrap();
+        for key in wall {
+            // A key, or a path `a.b` into an object.
+            let mut at = &mut v;
+            let mut parts: Vec<&str> = key.split('.').collect();
+            let last = parts.pop().unwrap();
+            for p in parts {
+                at = at.get_mut(p).unwrap();
+            }
+            assert!(at.as_object_mut().unwrap().remove(last).is_some(), "{name} has {key}");
+        }
+        v
+    };
+    for name in files(&inline) {
+        match name.as_str() {
+            // Wall times differ; everything else must not.
+            "summary.json" => {
+                let wall = ["wall_seconds", "particle_steps_per_second"];
+                assert_eq!(json(&inline, &name, &wall), json(&worker, &name, &wall));
+            }
+            "experiment.json" => assert_eq!(
+                json(&inline, &name, &["preparation.inflation_seconds"]),
+                json(&worker, &name, &["preparation.inflation_seconds"])
+            ),
+            _ if Path::new(&name).is_dir() || inline.join(&name).is_dir() => {}
+            _ => assert!(read(&inline, &name) == read(&worker, &name), "{name} differs"),
+        }
+    }
+}

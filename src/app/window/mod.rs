@@ -381,6 +381,7 @@ pub fn run_lab(options: LabOptions) -> Result<(), String> {
         world.resource_mut::<Time<Virtual>>().set_max_delta(Duration::from_secs_f64(1.0 / 30.0));
         let mut control = world.resource_mut::<DemControl>();
         control.exit_when_finished = false;
+        control.end_outputs_off_thread = true;
         control.paused = self_test.is_none();
     }
     let st = app.world().resource::<DemSimulation>().0.state.clone();
@@ -455,7 +456,13 @@ fn handle_actions(world: &mut World) {
             Err(e) => world.resource_mut::<Lab>().message = Some(e),
         }
     }
+    // A new run writes into the folder whose end-of-run outputs may still be in writing:
+    // loads and resets wait for the writer.
+    let writing = world.resource::<DemStatus>().writing_outputs;
     let actions = std::mem::take(&mut world.resource_mut::<Lab>().pending);
+    let (actions, later): (Vec<_>, Vec<_>) =
+        actions.into_iter().partition(|a| !(writing && matches!(a, LabAction::Load(_) | LabAction::Reset)));
+    world.resource_mut::<Lab>().pending.extend(later);
     for action in actions {
         if let LabAction::Record(on) = action {
             let r = if on { start_recording(world) } else { stop_recording(world) };

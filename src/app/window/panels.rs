@@ -258,7 +258,12 @@ fn run_section(ui: &mut egui::Ui, lab: &mut Lab, control: &mut DemControl, statu
             });
         }
     }
-    if status.finished {
+    if status.writing_outputs {
+        ui.horizontal(|ui| {
+            ui.spinner();
+            ui.label("writing the run's outputs (band analysis, charts, summary)");
+        });
+    } else if status.finished {
         ui.label("the run has ended (Reset runs it again)");
     }
     if let Some(e) = &status.error {
