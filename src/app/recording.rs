@@ -22,7 +22,7 @@ use crate::app::runner::{DemClock, DemExperiment, DemSimulation, DemStatus, DemS
 use nalgebra::Vector3;
 
 use crate::analysis::band::BandReport;
-use crate::analysis::homogenisation::field::{OVERLAY_NORMS, RevRow, quantity};
+use crate::analysis::homogenisation::field::{OVERLAY_NORMS, RevRow, RevTensors, quantity};
 use crate::dem::{SimState, Simulation, WallShape};
 use crate::io::chart::{ColourRange, colour_map};
 use crate::io::scene::Scene;
@@ -535,13 +535,34 @@ impl DemRecording {
         self.rec.log(REV_FIELD, &[&points as &dyn AsComponents, &extras]).map_err(|e| err(&e))
     }
 
-    /// Logs a pinned REV's overlay norms at step `step` ([`PINNED_REVS`]).
-    pub fn log_pinned_rev(&mut self, step: u64, row: &RevRow) -> Result<(), RecordingError> {
+    /// Logs a pinned REV at step `step` ([`PINNED_REVS`]): its overlay norms as scalars
+    /// (`<grain>/<norm>`), and, when the REV could be built, its tensors as 3 × 3 rerun
+    /// tensors (`<grain>/tensors/<name>`, rows i, columns j, SI units of
+    /// [`RevTensors::named`]), the REV's rotation as a 3-vector (rad) and the work split
+    /// W_sf, W_mp, W_ms as scalars (`<grain>/work/<part>`, J/m³).
+    pub fn log_pinned_rev(&mut self, step: u64, row: &RevRow, tensors: Option<&RevTensors>) -> Result<(), RecordingError> {
         let err = |e: &dyn std::fmt::Display| RecordingError::Stream(e.to_string());
         self.rec.set_time_sequence(STEP, step as i64);
+        let at = format!("{PINNED_REVS}/{}", row.id);
         for name in OVERLAY_NORMS {
             let q = quantity(name).map_err(RecordingError::Stream)?;
-            self.rec.log(format!("{PINNED_REVS}/{}/{name}", row.id), &rerun::Scalars::single((q.get)(row))).map_err(|e| err(&e))?;
+            self.rec.log(format!("{at}/{name}"), &rerun::Scalars::single((q.get)(row))).map_err(|e| err(&e))?;
+        }
+        let Some(t) = tensors else { return Ok(()) };
+        let tensor = |shape: Vec<u64>, values: Vec<f64>, names: &[&str]| {
+            let data = rerun::datatypes::TensorData::new(shape, rerun::datatypes::TensorBuffer::F64(values.into()));
+            rerun::Tensor::new(data).with_dim_names(names.iter().copied())
+        };
+        for (name, _unit, m) in t.named() {
+            // Row-major: element (i, j) at 3 i + j.
+            let values = (0..3).flat_map(|i| (0..3).map(move |j| m[(i, j)])).collect();
+            self.rec.log(format!("{at}/tensors/{name}"), &tensor(vec![3, 3], values, &["i", "j"])).map_err(|e| err(&e))?;
+        }
+        self.rec
+            .log(format!("{at}/tensors/rotation"), &tensor(vec![3], t.rotation.iter().copied().collect(), &["i"]))
+            .map_err(|e| err(&e))?;
+        for (part, w) in [("w_sf", t.work.w_sf), ("w_mp", t.work.w_mp), ("w_ms", t.work.w_ms)] {
+            self.rec.log(format!("{at}/work/{part}"), &rerun::Scalars::single(w)).map_err(|e| err(&e))?;
         }
         Ok(())
     }
@@ -618,6 +639,8 @@ pub struct EntityContents {
     pub instances: Vec<usize>,
     /// (step, value) of `Scalars:scalars`, in row order.
     pub scalars: Vec<(i64, f64)>,
+    /// (step, shape, values in row-major order) of `Tensor:data` (f64 tensors), in row order.
+    pub tensors: Vec<(i64, Vec<u64>, Vec<f64>)>,
 }
 
 /// A decoded recording.
@@ -669,6 +692,19 @@ pub fn read_recording(path: &Path) -> Result<RecordingContents, RecordingError> 
         if !values.is_empty() {
             let at: Vec<i64> = if steps.len() == values.len() { steps } else { vec![-1; values.len()] };
             e.scalars.extend(at.into_iter().zip(values));
+        }
+        let tensors: Vec<(Vec<u64>, Vec<f64>)> = chunk
+            .iter_component::<rerun::components::TensorData>("Tensor:data".into())
+            .filter_map(|row| row.first().cloned())
+            .filter_map(|t| match &t.0.buffer {
+                rerun::datatypes::TensorBuffer::F64(v) => Some((t.0.shape.to_vec(), v.to_vec())),
+                _ => None,
+            })
+            .collect();
+        if !tensors.is_empty() {
+            let at: Vec<i64> = chunk.iter_indices(&step).map(|(t, _)| t.as_i64()).collect();
+            let at = if at.len() == tensors.len() { at } else { vec![-1; tensors.len()] };
+            e.tensors.extend(at.into_iter().zip(tensors).map(|(t, (shape, v))| (t, shape, v)));
         }
     }
     let complete = it.rrd_manifests().map(|m| !m.is_empty()).unwrap_or(false);

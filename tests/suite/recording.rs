@@ -263,7 +263,10 @@ fn the_lab_s_rev_field_and_pinned_revs_are_recorded() {
     let options = RecordingOptions { sink: Sink::File(rrd.clone()), every: 1, contact_every: 5, color_by: ColorBy::Speed };
     let mut rec = recording::DemRecording::start(&scene, &sim, options).unwrap();
     rec.log_rev_field(7, &rows, "couple").unwrap();
-    rec.log_pinned_rev(7, ok[0]).unwrap();
+    // The pinned REV as the lab inspects it: its norms and its tensors.
+    let pinned = shearlab::app::window::inspect::inspect(st, st, ok[0].id, 2.5);
+    let tensors = pinned.tensors.as_ref().expect("the REV is built");
+    rec.log_pinned_rev(7, &pinned.row, Some(tensors)).unwrap();
     rec.finish().unwrap();
     drop(rec);
     let got = read_recording(&rrd).unwrap_or_else(|e| panic!("{e}"));
@@ -272,6 +275,22 @@ fn the_lab_s_rev_field_and_pinned_revs_are_recorded() {
     for name in OVERLAY_NORMS {
         assert!(field.components.contains(*name), "{name} missing: {:?}", field.components);
     }
-    let couple = &got.entities[&format!("{}/{}/couple", recording::PINNED_REVS, ok[0].id)].scalars;
+    let at = format!("{}/{}", recording::PINNED_REVS, ok[0].id);
+    let couple = &got.entities[&format!("{at}/couple")].scalars;
     assert_eq!(couple, &vec![(7, ok[0].couple)]);
+    // Every tensor reads back element for element, row-major, at its step.
+    for (name, _, m) in tensors.named() {
+        let t = &got.entities[&format!("{at}/tensors/{name}")].tensors;
+        let want: Vec<f64> = (0..3).flat_map(|i| (0..3).map(move |j| m[(i, j)])).collect();
+        assert_eq!(t, &vec![(7, vec![3, 3], want)], "{name}");
+    }
+    // The couple-stress norm of the row is the spectral norm of the logged tensor (§6).
+    let logged = &got.entities[&format!("{at}/tensors/couple")].tensors[0].2;
+    let norm = shearlab::analysis::homogenisation::spectral_norm(&nalgebra::Matrix3::from_row_slice(logged));
+    assert!((norm - ok[0].couple).abs() <= 1e-12 * ok[0].couple.abs(), "{norm} vs {}", ok[0].couple);
+    let rotation = &got.entities[&format!("{at}/tensors/rotation")].tensors;
+    assert_eq!(rotation, &vec![(7, vec![3], tensors.rotation.iter().copied().collect())]);
+    for (part, w) in [("w_sf", tensors.work.w_sf), ("w_mp", tensors.work.w_mp), ("w_ms", tensors.work.w_ms)] {
+        assert_eq!(got.entities[&format!("{at}/work/{part}")].scalars, vec![(7, w)], "{part}");
+    }
 }

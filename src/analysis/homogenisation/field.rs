@@ -1,7 +1,7 @@
 //! One REV evaluated end to end, and REV fields: one REV per grain (or per chosen centre grain)
 //! with the scalar norms of HOMOGENISATION.md §6 in a [`RevRow`].
 
-use nalgebra::Vector3;
+use nalgebra::{Matrix3, Vector3};
 
 use super::kinematics::{RevKinematics, rev_kinematics_in};
 use super::loads::LoadContext;
@@ -150,6 +150,62 @@ pub struct RevRow {
     pub microstrain_share: f64,
     /// Empty, or why the REV has no averages (then the numbers are NaN).
     pub error: String,
+}
+
+/// One REV's tensors, as the lab's inspector shows them and the recording logs them for a
+/// pinned REV (SI: Pa, N/m, 1, rad/m, J/m³).
+#[derive(Debug, Clone)]
+pub struct RevTensors {
+    /// ⟨T⟩.
+    pub cauchy: Matrix3<f64>,
+    /// ⟨M̄⟩.
+    pub couple: Matrix3<f64>,
+    /// ⟨T_M − T⟩.
+    pub stress_difference: Matrix3<f64>,
+    /// ⟨ε⟩.
+    pub strain: Matrix3<f64>,
+    /// ⟨κ̄⟩.
+    pub curvature: Matrix3<f64>,
+    /// ⟨(ε_m)_B⟩.
+    pub microstrain: Matrix3<f64>,
+    /// Rotation of the REV, rad.
+    pub rotation: Vector3<f64>,
+    pub work: WorkSplit,
+}
+
+impl RevTensors {
+    pub fn new(s: &RevStress, k: &RevKinematics, w: &WorkSplit) -> Self {
+        RevTensors {
+            cauchy: s.cauchy,
+            couple: s.couple,
+            stress_difference: s.stress_difference,
+            strain: k.strain,
+            curvature: k.curvature,
+            microstrain: k.microstrain,
+            rotation: k.rotation,
+            work: *w,
+        }
+    }
+
+    /// The tensors by name (the recording's entity names), with their unit.
+    pub fn named(&self) -> [(&'static str, &'static str, &Matrix3<f64>); 6] {
+        [
+            ("cauchy", "Pa", &self.cauchy),
+            ("couple", "N/m", &self.couple),
+            ("stress_difference", "Pa", &self.stress_difference),
+            ("strain", "1", &self.strain),
+            ("curvature", "rad/m", &self.curvature),
+            ("microstrain", "1", &self.microstrain),
+        ]
+    }
+
+    /// Whether every number is finite (the window test asserts it).
+    pub fn all_finite(&self) -> bool {
+        let m = [self.cauchy, self.couple, self.stress_difference, self.strain, self.curvature, self.microstrain];
+        m.iter().all(|m| m.iter().all(|v| v.is_finite()))
+            && self.rotation.iter().all(|v| v.is_finite())
+            && [self.work.w_sf, self.work.w_mp, self.work.w_ms].iter().all(|v| v.is_finite())
+    }
 }
 
 impl RevRow {

@@ -1,10 +1,10 @@
 //! The REV inspector: which grain a click hits (a ray cast against the spheres) and that
 //! grain's REV with every tensor and norm of HOMOGENISATION.md, or the reason it has none.
 
-use nalgebra::{Matrix3, Vector3};
+use nalgebra::Vector3;
 
-use crate::analysis::homogenisation::field::{FieldContext, RevRow};
-use crate::analysis::homogenisation::{RevKinematics, RevStress, WorkSplit, d50};
+use crate::analysis::homogenisation::d50;
+use crate::analysis::homogenisation::field::{FieldContext, RevRow, RevTensors};
 use crate::dem::SimState;
 
 /// The first grain the ray `origin + t·dir` (t > 0, `dir` any length) enters, among those
@@ -47,49 +47,6 @@ pub struct Inspection {
     pub members: Vec<usize>,
     pub boundary: Vec<usize>,
     pub tensors: Option<RevTensors>,
-}
-
-/// The tensors the inspector shows (SI: Pa, N/m, 1, rad/m, J/m³).
-#[derive(Debug, Clone)]
-pub struct RevTensors {
-    /// ⟨T⟩.
-    pub cauchy: Matrix3<f64>,
-    /// ⟨M̄⟩.
-    pub couple: Matrix3<f64>,
-    /// ⟨T_M − T⟩.
-    pub stress_difference: Matrix3<f64>,
-    /// ⟨ε⟩.
-    pub strain: Matrix3<f64>,
-    /// ⟨κ̄⟩.
-    pub curvature: Matrix3<f64>,
-    /// ⟨(ε_m)_B⟩.
-    pub microstrain: Matrix3<f64>,
-    /// Rotation of the REV, rad.
-    pub rotation: Vector3<f64>,
-    pub work: WorkSplit,
-}
-
-impl RevTensors {
-    fn new(s: &RevStress, k: &RevKinematics, w: &WorkSplit) -> Self {
-        RevTensors {
-            cauchy: s.cauchy,
-            couple: s.couple,
-            stress_difference: s.stress_difference,
-            strain: k.strain,
-            curvature: k.curvature,
-            microstrain: k.microstrain,
-            rotation: k.rotation,
-            work: *w,
-        }
-    }
-
-    /// Whether every number is finite (the window test asserts it).
-    pub fn all_finite(&self) -> bool {
-        let m = [self.cauchy, self.couple, self.stress_difference, self.strain, self.curvature, self.microstrain];
-        m.iter().all(|m| m.iter().all(|v| v.is_finite()))
-            && self.rotation.iter().all(|v| v.is_finite())
-            && [self.work.w_sf, self.work.w_mp, self.work.w_ms].iter().all(|v| v.is_finite())
-    }
 }
 
 /// The REV of diameter `size_d50` · d50 around `grain` in `current`, its kinematics measured

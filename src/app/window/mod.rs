@@ -641,7 +641,7 @@ fn follow_run(
         for (g, hist) in &mut lab.pinned {
             let ins = inspect::inspect(&reference, st, *g, size);
             if let Some(rec) = recording.as_mut()
-                && let Err(e) = rec.log_pinned_rev(st.step, &ins.row)
+                && let Err(e) = rec.log_pinned_rev(st.step, &ins.row, ins.tensors.as_ref())
             {
                 failed = Some(e.to_string());
             }
