@@ -18,12 +18,17 @@ use serde::Serialize;
 
 use super::view::{Grain, ViewFrame};
 use super::{Lab, LabAction};
-use crate::app::runner::{DemControl, DemSimulation, DemStatus};
+use crate::app::runner::{DemControl, DemExperiment, DemSimulation, DemStatus};
 use crate::io::atomic::write_atomic;
 
 /// Frames the self-test plays before it clicks, unless `SHEARLAB_SELFTEST_FRAMES` says more
 /// (the frame-rate measurement of the README plays 300).
 pub const PLAY_FRAMES: u32 = 30;
+
+/// `SHEARLAB_SELFTEST_UNTIL_STRAIN=ε`: play until the experiment's axial strain reaches ε
+/// (or the run ends) instead of a number of frames, without recording: the README's "band
+/// forming" screenshot is taken this way, live, in the loading stage.
+pub const UNTIL_STRAIN_VAR: &str = "SHEARLAB_SELFTEST_UNTIL_STRAIN";
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum Phase {
@@ -44,6 +49,8 @@ enum Phase {
 struct SelfTest {
     dir: PathBuf,
     play_frames: u32,
+    /// Play until this axial strain instead (see [`UNTIL_STRAIN_VAR`]).
+    until_strain: Option<f64>,
     frames: u32,
     phase: Phase,
     /// Wall clock, step and physics seconds at the start of play.
@@ -64,6 +71,8 @@ struct Report {
     particles: usize,
     grain_entities: usize,
     frames_played: u32,
+    /// The axial strain when play stopped (an experiment's scene).
+    axial_strain: Option<f64>,
     /// Frames per second and physics steps per second over the played frames.
     fps: f64,
     steps_per_second: f64,
@@ -95,6 +104,7 @@ pub fn add(app: &mut App, dir: PathBuf) {
     app.insert_resource(SelfTest {
         dir,
         play_frames,
+        until_strain: std::env::var(UNTIL_STRAIN_VAR).ok().and_then(|s| s.parse().ok()),
         frames: 0,
         phase: Phase::Play,
         started: None,
@@ -139,6 +149,7 @@ fn drive(
     status: Res<DemStatus>,
     mut lab: ResMut<Lab>,
     sim: Res<DemSimulation>,
+    experiment: Option<Res<DemExperiment>>,
     frame: Res<ViewFrame>,
     grains: Query<&Grain>,
     mut windows: Query<(Entity, &mut Window), With<PrimaryWindow>>,
@@ -155,11 +166,17 @@ fn drive(
                 test.started = Some((Instant::now(), st.step, status.step_seconds));
                 control.paused = false;
                 // The record button, pressed for the played frames.
-                if lab.replay.is_none() {
+                if lab.replay.is_none() && test.until_strain.is_none() {
                     lab.pending.push(LabAction::Record(true));
                 }
             }
-            if test.frames >= test.play_frames {
+            let strain = experiment.as_ref().map(|e| e.0.last().axial_strain);
+            let done = match test.until_strain {
+                Some(until) => strain.is_some_and(|e| e >= until) || status.finished,
+                None => test.frames >= test.play_frames,
+            };
+            if done {
+                test.play_frames = test.frames;
                 let (t0, s0, p0) = test.started.expect("set above");
                 test.played = Some((t0.elapsed().as_secs_f64(), st.step - s0, status.step_seconds - p0));
                 control.paused = true;
@@ -211,6 +228,7 @@ fn drive(
                 particles: st.particles.len(),
                 grain_entities: grains.iter().count(),
                 frames_played: test.play_frames,
+                axial_strain: experiment.as_ref().map(|e| e.0.last().axial_strain),
                 fps: test.play_frames as f64 / secs,
                 steps_per_second: steps as f64 / secs,
                 particle_steps_per_second: steps as f64 * st.particles.len() as f64 / secs,
