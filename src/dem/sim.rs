@@ -36,7 +36,7 @@ use super::material::{Material, MaterialError, PairTable};
 use super::neighbor::CellGrid;
 use super::particles::{Motion, Particles};
 use super::state::{DashpotScheme, LeverArm, SimState, WallRadius};
-use super::timestep::{CriticalStep, critical_time_step};
+use super::timestep::{CriticalStep, StepLimit, critical_time_step};
 use super::walls::{Wall, WallColliders};
 
 /// Contacts per task in the force loop, and per partial sum of the energy reductions.
@@ -642,6 +642,24 @@ impl Simulation {
     /// The critical time steps of the current state.
     pub fn critical_time_step(&self) -> CriticalStep {
         critical_time_step(&self.state, &self.ws.table)
+    }
+
+    /// The stability limit of the contact network as it is now
+    /// ([`super::timestep::network_limit`]): the running estimate, which grows stricter as
+    /// overlaps (Hertz) and coordination grow. Costs one pass over the touching contacts.
+    pub fn network_limit(&self) -> Option<StepLimit> {
+        super::timestep::network_limit(&self.state, &self.ws.table, |g, w| self.wall_overlap(g, w))
+    }
+
+    /// The running critical step: the smallest of the set-up estimate's limits
+    /// ([`Self::critical_time_step`], which also holds bonds, membranes and the Rayleigh step)
+    /// and [`Self::network_limit`].
+    pub fn running_critical_step(&self) -> Option<StepLimit> {
+        let setup = self.critical_time_step().smallest();
+        match (setup, self.network_limit()) {
+            (Some(a), Some(b)) => Some(if b.dt < a.dt { b } else { a }),
+            (a, b) => a.or(b),
+        }
     }
 
     /// Mixed contact parameters.

@@ -17,7 +17,7 @@ use serde::Serialize;
 
 use super::bonds::{damping_coefficients, highest_mode};
 use super::laws::normal::tangent_stiffness;
-use super::material::{HertzDampingParams, LinearDampingParams, PairNormal, PairTable, PairTangential};
+use super::material::{HertzDampingParams, LinearDampingParams, PairNormal, PairParams, PairTable, PairTangential};
 use super::state::{DashpotScheme, SimState};
 
 /// One stability limit and where it comes from.
@@ -184,6 +184,107 @@ pub fn critical_time_step(state: &SimState, table: &PairTable) -> CriticalStep {
     out.springs.retain(|l| l.dt.is_finite() && l.dt > 0.0);
     out.springs.sort_by(|a, b| a.dt.total_cmp(&b.dt));
     out
+}
+
+/// The stability limit of the contact network as it is now (MODEL.md §8: "a grain with z
+/// contacts oscillates up to √z faster"; Hertz stiffness grows with the overlap).
+///
+/// The undamped step of velocity Verlet is stable while Δt < 2/ω_max, with ω_max² the largest
+/// eigenvalue of M^(-1/2) K M^(-1/2) (K the tangent stiffness of every touching contact, M the
+/// masses and moments of inertia of the free degrees of freedom). Block Gershgorin
+/// (Feingold–Varga) bounds it by the largest row sum of block norms: for grain i's
+/// translation and its rotation, each touching contact adds
+///
+/// - normal spring k_n = ∂f_n/∂δ (Hertz 2E*√(R*δ), linear k): k_n (1/m_i + 1/√(m_i m_j)) to
+///   the translation;
+/// - tangential spring k_t (Mindlin 8G*√(R*δ), or the constant K_t), acting on the slip
+///   u_i − u_j + (r_i θ_i + r_j θ_j) × n: k_t (1/m_i + r_i/√(m_i Θ_i) + 1/√(m_i m_j) +
+///   r_j/√(m_i Θ_j)) to the translation and k_t (r_i²/Θ_i + r_i/√(Θ_i m_i) + r_i/√(Θ_i m_j) +
+///   r_i r_j/√(Θ_i Θ_j)) to the rotation;
+/// - rolling spring K_ϕ = k (c_s r_ij)²/4 (4.21): K_ϕ (1/Θ_i + 1/√(Θ_i Θ_j)) to the rotation;
+///
+/// with a wall, or a grain whose motion is prescribed, infinitely heavy (its terms vanish), and
+/// no row for a prescribed degree of freedom. For one linear pair this is exact (2k/m = k/m*);
+/// for two equal spheres' tangential mode it gives 8.2 k_t/m against the exact 7 k_t/m (DT-1),
+/// and for a packing it is an upper bound of ω_max (a lower bound of the limit; the test
+/// compares it with the eigenvalues of the assembled K). Dashpots (explicit scheme) are bounded
+/// the same way by their rate c (N·s/m per kg): the limit is then 2/(√(ω² + (c/2)²) + c/2),
+/// the damped limit (2/ω)(√(1+ζ²) − ζ) at ζ = c/(2ω), conservative in both ω and c.
+///
+/// `wall_overlap(grain, wall)` is the overlap δ of a wall contact, m (the step's own query).
+/// Returns `None` when nothing touches.
+pub fn network_limit(state: &SimState, table: &PairTable, wall_overlap: impl Fn(usize, usize) -> f64) -> Option<StepLimit> {
+    let p = &state.particles;
+    let n = p.len();
+    // Row sums: stiffness and damping, translation and rotation (per unit mass or inertia).
+    let mut k_u = vec![0.0f64; n];
+    let mut k_w = vec![0.0f64; n];
+    let mut c_u = vec![0.0f64; n];
+    let mut c_w = vec![0.0f64; n];
+    let mut z = vec![0u32; n];
+    let implicit = state.normal_dashpot == DashpotScheme::Implicit;
+    let free_u = |i: usize| p.motion[i].velocity.is_none();
+    let free_w = |i: usize| p.motion[i].angular_velocity.is_none();
+    // 1/√(a b) of grain i's inertia `a` against partner inertia `b`, 0 for an immovable partner.
+    let inv = |a: f64, b: Option<f64>| b.map_or(0.0, |b| 1.0 / (a * b).sqrt());
+    let mut add = |i: usize, j: Option<usize>, pp: &PairParams, delta: f64, r_star: f64, r_ij: f64| {
+        let (mi, ti, ri) = (p.mass[i], p.inertia[i], p.radius[i]);
+        let mj = j.filter(|&j| free_u(j)).map(|j| p.mass[j]);
+        let tj = j.filter(|&j| free_w(j)).map(|j| p.inertia[j]);
+        let rj = j.map_or(0.0, |j| p.radius[j]);
+        let m_star = mj.map_or(mi, |mj| mi * mj / (mi + mj));
+        let k_n = tangent_stiffness(&pp.normal, delta, r_star);
+        let d_n = if implicit { 0.0 } else { crate::dem::laws::normal_force(&pp.normal, delta, 0.0, r_star, m_star).damping };
+        let k_t = match pp.tangential {
+            PairTangential::Constant(kt) => kt,
+            PairTangential::Mindlin { g_star } => 8.0 * g_star * (r_star * delta).sqrt(),
+        };
+        let k_phi = if pp.rolling_shape > 0.0 { pp.rolling_stiffness * (pp.rolling_shape * r_ij).powi(2) / 4.0 } else { 0.0 };
+        let d_t = pp.tangential_damping;
+        let u_t = 1.0 / mi + ri / (mi * ti).sqrt() + inv(mi, mj) + rj * inv(mi, tj);
+        let w_t = ri * ri / ti + ri / (ti * mi).sqrt() + ri * inv(ti, mj) + ri * rj * inv(ti, tj);
+        let w_r = 1.0 / ti + inv(ti, tj);
+        let u_n = 1.0 / mi + inv(mi, mj);
+        k_u[i] += k_n * u_n + k_t * u_t;
+        c_u[i] += d_n * u_n + d_t * u_t;
+        k_w[i] += k_t * w_t + k_phi * w_r;
+        c_w[i] += d_t * w_t;
+        z[i] += 1;
+    };
+    for c in state.pairs.iter().filter(|c| c.state.touching) {
+        let (i, j) = (c.i as usize, c.j as usize);
+        let (ri, rj) = (p.radius[i], p.radius[j]);
+        let delta = ri + rj - (p.position[j] - p.position[i]).norm();
+        if delta <= 0.0 {
+            continue;
+        }
+        let r_star = ri * rj / (ri + rj);
+        let pp = table.get(p.material[i], p.material[j]);
+        add(i, Some(j), pp, delta, r_star, 2.0 * r_star);
+        add(j, Some(i), pp, delta, r_star, 2.0 * r_star);
+    }
+    for c in state.wall_contacts.iter().filter(|c| c.state.touching) {
+        let (g, w) = (c.grain as usize, c.wall as usize);
+        let delta = wall_overlap(g, w);
+        if !(delta > 0.0) {
+            continue;
+        }
+        let r_star = state.wall_radius.r_star(p.radius[g]);
+        add(g, None, table.get(p.material[g], state.walls[w].material), delta, r_star, 2.0 * r_star);
+    }
+    let limit = |k: f64, c: f64| 2.0 / ((k + 0.25 * c * c).sqrt() + 0.5 * c);
+    let mut best: Option<(f64, usize, &str)> = None;
+    for i in 0..n {
+        for (free, k, c, what) in [(free_u(i), k_u[i], c_u[i], "translation"), (free_w(i), k_w[i], c_w[i], "rotation")] {
+            if free && k > 0.0 {
+                let dt = limit(k, c);
+                if best.is_none_or(|(b, _, _)| dt < b) {
+                    best = Some((dt, i, what));
+                }
+            }
+        }
+    }
+    best.map(|(dt, i, what)| StepLimit { dt, mode: format!("contact network at grain {i} ({what}, {} contacts)", z[i]) })
 }
 
 #[cfg(test)]

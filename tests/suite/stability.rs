@@ -70,3 +70,148 @@ fn nan_in_the_state_is_caught_and_named() {
     let err = sim.step().expect_err("NaN must stop the run");
     assert!(matches!(err, SimError::NonFinite { particle: 1, step: 11, .. }), "{err}");
 }
+
+/// ω_max² of the contact network: the largest eigenvalue of M^(-1/2) K M^(-1/2) for the
+/// tangent stiffness K of every touching contact (normal, tangential with the rotation
+/// coupling through the radii, rolling), by power iteration on the matrix-free product. The
+/// operator is the Hessian of ½ Σ [k_n (s·n)² + k_t |s_t|² + K_ϕ |θ_t|²] with the slip
+/// s = u_i − u_j + (r_i θ_i + r_j θ_j) × n: symmetric, positive semi-definite.
+fn fastest_mode_squared(sim: &Simulation, iterations: usize) -> (f64, f64) {
+    use shearlab::dem::material::{PairNormal, PairTangential};
+    let st = &sim.state;
+    let p = &st.particles;
+    let n = p.len();
+    let table = sim.pair_table();
+    // (i, partner j or a wall, normal, k_n, k_t, K_ϕ)
+    let mut contacts: Vec<(usize, Option<usize>, Vector3<f64>, f64, f64, f64)> = vec![];
+    let mut push = |i: usize, j: Option<usize>, nrm: Vector3<f64>, delta: f64, r_star: f64, pp: &shearlab::dem::material::PairParams| {
+        let k_n = match pp.normal {
+            PairNormal::Hertz { e_star, .. } => 2.0 * e_star * (r_star * delta).sqrt(),
+            PairNormal::Linear { k, .. } => k,
+        };
+        let k_t = match pp.tangential {
+            PairTangential::Constant(k) => k,
+            PairTangential::Mindlin { g_star } => 8.0 * g_star * (r_star * delta).sqrt(),
+        };
+        let k_phi = pp.rolling_stiffness * (pp.rolling_shape * 2.0 * r_star).powi(2) / 4.0;
+        contacts.push((i, j, nrm, k_n, k_t, k_phi));
+    };
+    for c in st.pairs.iter().filter(|c| c.state.touching) {
+        let (i, j) = (c.i as usize, c.j as usize);
+        let d = p.position[j] - p.position[i];
+        let delta = p.radius[i] + p.radius[j] - d.norm();
+        if delta > 0.0 {
+            let r_star = p.radius[i] * p.radius[j] / (p.radius[i] + p.radius[j]);
+            push(i, Some(j), d.normalize(), delta, r_star, table.get(p.material[i], p.material[j]));
+        }
+    }
+    for c in st.wall_contacts.iter().filter(|c| c.state.touching) {
+        let (g, w) = (c.grain as usize, c.wall as usize);
+        let delta = sim.wall_overlap(g, w);
+        if delta > 0.0 {
+            let r_star = st.wall_radius.r_star(p.radius[g]);
+            // The normal from the grain to the wall: the wall's inward normal reversed.
+            let shearlab::dem::WallShape::HalfSpace { normal } = st.walls[w].shape else { panic!("the packing's walls are planes") };
+            let nrm = -normal.normalize();
+            push(g, None, nrm, delta, r_star, table.get(p.material[g], st.walls[w].material));
+        }
+    }
+    let free_u: Vec<bool> = (0..n).map(|i| p.motion[i].velocity.is_none()).collect();
+    let free_w: Vec<bool> = (0..n).map(|i| p.motion[i].angular_velocity.is_none()).collect();
+    let (sm, st_): (Vec<f64>, Vec<f64>) = (p.mass.iter().map(|m| m.sqrt()).collect(), p.inertia.iter().map(|t| t.sqrt()).collect());
+    let apply = |y: &[Vector3<f64>]| -> Vec<Vector3<f64>> {
+        // y = [translations (n) | rotations (n)], mass-weighted: x = M^(-1/2) y.
+        let u = |i: usize| if free_u[i] { y[i] / sm[i] } else { Vector3::zeros() };
+        let t = |i: usize| if free_w[i] { y[n + i] / st_[i] } else { Vector3::zeros() };
+        let mut f = vec![Vector3::zeros(); 2 * n];
+        for &(i, j, nrm, k_n, k_t, k_phi) in &contacts {
+            let (ri, rj) = (p.radius[i], j.map_or(0.0, |j| p.radius[j]));
+            let (uj, tj) = j.map_or((Vector3::zeros(), Vector3::zeros()), |j| (u(j), t(j)));
+            let s = u(i) - uj + (t(i) * ri + tj * rj).cross(&nrm);
+            let sn = s.dot(&nrm);
+            let force = nrm * (k_n * sn) + (s - nrm * sn) * k_t;
+            let ft = (s - nrm * sn) * k_t;
+            let rel = t(i) - tj;
+            let m_roll = (rel - nrm * rel.dot(&nrm)) * k_phi;
+            f[i] += force;
+            f[n + i] += nrm.cross(&ft) * ri + m_roll;
+            if let Some(j) = j {
+                f[j] -= force;
+                f[n + j] += nrm.cross(&ft) * rj - m_roll;
+            }
+        }
+        (0..2 * n)
+            .map(|a| {
+                let (free, w) = if a < n { (free_u[a], sm[a]) } else { (free_w[a - n], st_[a - n]) };
+                if free { f[a] / w } else { Vector3::zeros() }
+            })
+            .collect()
+    };
+    // A deterministic start with a component along every mode.
+    let mut y: Vec<Vector3<f64>> =
+        (0..2 * n).map(|a| Vector3::new(1.0 + (a % 7) as f64, 1.0 + (a % 5) as f64, 1.0 + (a % 3) as f64)).collect();
+    let norm = |v: &[Vector3<f64>]| v.iter().map(|x| x.norm_squared()).sum::<f64>().sqrt();
+    let (mut lambda, mut previous) = (0.0, 0.0);
+    for k in 0..iterations {
+        let s = norm(&y);
+        y.iter_mut().for_each(|v| *v /= s);
+        let ay = apply(&y);
+        // The Rayleigh quotient of the unit vector: a lower bound of λ_max, rising to it.
+        let q: f64 = y.iter().zip(&ay).map(|(a, b)| a.dot(b)).sum();
+        if k == iterations - 100 {
+            previous = q;
+        }
+        lambda = q;
+        y = ay;
+    }
+    (lambda, (lambda - previous) / lambda)
+}
+
+#[test]
+fn the_network_limit_bounds_the_packing_s_fastest_mode() {
+    // dense_box: 1 000 grains pre-stressed in a walled box, Hertz–Mindlin with Tsuji damping.
+    // The running estimate (block Gershgorin over every touching contact) must lie below the
+    // true undamped limit 2/ω_max of the network as it is, and not far below it: Gershgorin's
+    // row sum exceeds λ_max by at most the off-diagonal share of the row times the anisotropy
+    // of the diagonal block (λ_max ≥ the largest diagonal block's eigenvalue). For spheres the
+    // off-diagonal blocks of a row sum to at most 4.16 × its diagonal ones (the tangential
+    // rotation coupling: (1.58 + 1 + 1.58)/1) and z contacts spread over directions give a
+    // diagonal block of at least 1/3 of the sum of their norms, so ω_bound² ≤ 3 · 5.16 · ω_max²
+    // and the estimate is at least 2/√15.5 ≈ 0.25 of the true limit.
+    let scene = shearlab::io::scene::Scene::load(&std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("scenes/dense_box.ron")).unwrap();
+    let mut sim = scene.build(1).unwrap();
+    for _ in 0..200 {
+        sim.step().unwrap();
+    }
+    let (touching, walls) = sim.state.contact_count();
+    assert!(touching > 2000 && walls > 50, "a dense network: {touching} pairs, {walls} wall contacts");
+    // Undamped, as the eigenvalue problem: the dashpot term is checked separately below.
+    let undamped = {
+        let mut st = sim.state.clone();
+        st.normal_dashpot = shearlab::dem::state::DashpotScheme::Implicit;
+        let table = sim.pair_table();
+        shearlab::dem::timestep::network_limit(&st, table, |g, w| sim.wall_overlap(g, w)).expect("contacts touch")
+    };
+    let (lambda, change) = fastest_mode_squared(&sim, 3000);
+    assert!(change.abs() < 1e-4, "power iteration converged: relative change {change:e} over the last 100 iterations");
+    let exact = 2.0 / lambda.sqrt();
+    let ratio = undamped.dt / exact;
+    eprintln!("network limit {:.4e} s, power iteration {exact:.4e} s: ratio {ratio:.3} ({})", undamped.dt, undamped.mode);
+    assert!(ratio <= 1.0 && ratio >= 0.25, "estimate / true limit = {ratio}");
+    // With the explicit Tsuji dashpots the limit is lower still, and the scene's step below it.
+    let damped = sim.network_limit().unwrap();
+    assert!(damped.dt < undamped.dt && sim.state.dt < damped.dt, "{} {} {}", damped.dt, undamped.dt, sim.state.dt);
+}
+
+#[test]
+fn the_network_limit_of_one_linear_pair_is_the_pair_s_exact_limit() {
+    // LIN-1: k = 1e8 N/m, two 1 cm glass grains, frictionless and undamped: Gershgorin is
+    // exact for one spring, 2/√(k/m*) = 1.53158e-5 s (DT-1).
+    let mut mat = linear_material("glass", 1e8, 2800.0);
+    mat.normal_damping = shearlab::dem::material::NormalDamping::Coefficient(0.0);
+    let st = pair_state(vec![mat], 0.01, 0.01, -1e-6, Vector3::zeros(), Vector3::zeros(), 1e-6);
+    let mut sim = Simulation::new(st, 1).unwrap();
+    sim.step().unwrap();
+    let limit = sim.network_limit().expect("the pair touches");
+    assert!((limit.dt - 1.53158e-5).abs() < 1e-5 * 1.53158e-5, "{} ({})", limit.dt, limit.mode);
+}
