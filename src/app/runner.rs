@@ -137,6 +137,9 @@ pub struct DemClock {
     pub next_output: f64,
     /// Step of the last written row.
     pub last_output_step: Option<u64>,
+    /// `time_step: Auto(safety)`: the step is `safety` × the running critical step, set at
+    /// every output row.
+    pub auto_step: Option<f64>,
     budget: u64,
 }
 
@@ -259,7 +262,7 @@ fn publish_status(sim: Res<DemSimulation>, mut status: ResMut<DemStatus>) {
 
 /// Writes output rows when due, the progress line and, at the end, the summary.
 pub fn write_outputs(
-    sim: Res<DemSimulation>,
+    mut sim: ResMut<DemSimulation>,
     mut clock: ResMut<DemClock>,
     mut rec: ResMut<DemRecorder>,
     mut status: ResMut<DemStatus>,
@@ -271,13 +274,21 @@ pub fn write_outputs(
     if status.finished {
         return;
     }
-    let sim = &sim.0;
+    let sim = &mut sim.0;
     let ending = clock.at_end(sim) || status.error.is_some();
     if (clock.due(sim) || ending) && clock.last_output_step != Some(sim.state.step) {
-        if let Some(out) = rec.outputs.as_mut()
-            && let Err(e) = out.record(sim)
-        {
-            status.error.get_or_insert(format!("writing outputs: {e}"));
+        match rec.outputs.as_mut().map(|out| out.record(sim)) {
+            Some(Err(e)) => {
+                status.error.get_or_insert(format!("writing outputs: {e}"));
+            }
+            // `time_step: Auto(safety)`: the step follows the running critical step, changed
+            // only here, at output rows (deterministic).
+            Some(Ok(Some(limit))) if !ending => {
+                if let Some(safety) = clock.auto_step {
+                    sim.state.dt = safety * limit.dt;
+                }
+            }
+            _ => {}
         }
         if let Some(exp) = experiment.as_mut() {
             let row = exp.0.record(&sim.state);
@@ -437,6 +448,7 @@ impl DemRun {
                 output_interval: scene.output_interval(),
                 next_output: 0.0,
                 last_output_step: None,
+                auto_step: scene.file.time_step.auto_safety(),
                 budget: 0,
             },
             recorder: DemRecorder {

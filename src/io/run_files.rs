@@ -14,7 +14,7 @@ use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 
 use crate::dem::sim::StepStats;
-use crate::dem::timestep::CriticalStep;
+use crate::dem::timestep::{CriticalStep, StepLimit};
 use crate::dem::{SimState, Simulation};
 use crate::io::atomic::write_atomic;
 use crate::io::chart::{Chart, Series};
@@ -133,6 +133,16 @@ pub struct RunSummary {
     pub neighbour_rebuilds: u64,
     /// Mean Gauss–Seidel sweeps per step of the implicit dashpot stage (0: explicit dashpots).
     pub dashpot_sweeps_per_step: f64,
+    /// The smallest running critical step met at an output row (the set-up limits and the
+    /// contact network's, [`Simulation::running_critical_step`]), s, and its mode.
+    #[serde(default)]
+    pub running_critical_dt_min: Option<f64>,
+    #[serde(default)]
+    pub running_critical_mode: Option<String>,
+    /// The first output row at which the step exceeded the running critical step (a fixed
+    /// step that confinement or coordination overtook), with both values.
+    #[serde(default)]
+    pub time_step_warning: Option<String>,
     /// "completed" or "failed".
     pub status: String,
     pub error: Option<String>,
@@ -150,6 +160,9 @@ pub struct RunOutputs {
     /// Per contact trace, the rows written (see [`CONTACT_COLUMNS`]) for charts.
     contact_rows: Vec<Vec<[f64; 9]>>,
     critical: CriticalStep,
+    /// The smallest running critical step so far, and the first time the step exceeded it.
+    running_min: Option<StepLimit>,
+    time_step_warning: Option<String>,
     wall_names: Vec<String>,
     /// Files other writers (the experiment) put into the run directory.
     extra: Vec<String>,
@@ -157,7 +170,7 @@ pub struct RunOutputs {
 
 /// Columns of `timeseries.csv` before the walls' (s, energies in J); then `wall_<name>_f{x,y,z}`
 /// (N) for every wall at the start.
-pub const TIMESERIES_COLUMNS: [&str; 11] = [
+pub const TIMESERIES_COLUMNS: [&str; 13] = [
     "t",
     "step",
     "kinetic_energy",
@@ -169,6 +182,8 @@ pub const TIMESERIES_COLUMNS: [&str; 11] = [
     "energy_balance_residual",
     "contacts",
     "wall_contacts",
+    "dt",
+    "critical_dt",
 ];
 
 fn timeseries_header(sim: &Simulation) -> Vec<String> {
@@ -201,6 +216,8 @@ impl RunOutputs {
             contact_rows: vec![vec![]; contact_traces.len()],
             traced,
             critical: sim.critical_time_step(),
+            running_min: None,
+            time_step_warning: None,
             wall_names: sim.state.walls.iter().map(|w| w.name.clone()).collect(),
             extra: vec![],
         })
@@ -211,16 +228,33 @@ impl RunOutputs {
         self.extra.extend(files);
     }
 
-    /// Writes one output row of every stream for the current state.
-    pub fn record(&mut self, sim: &Simulation) -> io::Result<()> {
+    /// Writes one output row of every stream for the current state, with the step and the
+    /// running critical step ([`Simulation::running_critical_step`]), which it returns (an
+    /// automatic step adapts to it).
+    pub fn record(&mut self, sim: &Simulation) -> io::Result<Option<StepLimit>> {
         let st = &sim.state;
         let e = &st.energy;
         let (c, wc) = st.contact_count();
+        let limit = sim.running_critical_step();
+        if let Some(l) = &limit {
+            if self.running_min.as_ref().is_none_or(|m| l.dt < m.dt) {
+                self.running_min = Some(l.clone());
+            }
+            if st.dt > l.dt && self.time_step_warning.is_none() && !st.allow_above_critical {
+                let w = format!(
+                    "step {} (t = {:e} s): the time step {:e} s exceeds the running critical step {:e} s ({}); \
+                     give a smaller time_step or time_step: Auto(safety)",
+                    st.step, st.time, st.dt, l.dt, l.mode
+                );
+                eprintln!("warning: {w}");
+                self.time_step_warning = Some(w);
+            }
+        }
         let mut row = vec![st.time.to_string(), st.step.to_string()];
         row.extend(
             [e.kinetic, e.elastic, e.friction, e.damping, e.dissipated(), e.external_work, e.balance_residual()].iter().map(f64::to_string),
         );
-        row.extend([c.to_string(), wc.to_string()]);
+        row.extend([c.to_string(), wc.to_string(), st.dt.to_string(), limit.as_ref().map_or(f64::NAN, |l| l.dt).to_string()]);
         // The columns are the walls at the start; a wall removed since (a container) writes 0.
         for name in &self.wall_names {
             let f = st.walls.iter().find(|w| &w.name == name).map_or(Vector3::zeros(), |w| w.force);
@@ -271,7 +305,7 @@ impl RunOutputs {
                 self.contact_rows[k].push(row);
             }
         }
-        Ok(())
+        Ok(limit)
     }
 
     /// Closes the streams, draws the scene's charts and writes `summary.json` last.
@@ -342,6 +376,9 @@ impl RunOutputs {
             contacts,
             wall_contacts,
             neighbour_rebuilds: stats.rebuilds,
+            running_critical_dt_min: self.running_min.as_ref().map(|l| l.dt),
+            running_critical_mode: self.running_min.map(|l| l.mode),
+            time_step_warning: self.time_step_warning,
             dashpot_sweeps_per_step: if st.step > 0 { stats.dashpot_sweeps as f64 / st.step as f64 } else { 0.0 },
             status: if error.is_some() { "failed".into() } else { "completed".into() },
             error,

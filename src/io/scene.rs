@@ -299,6 +299,22 @@ pub enum TimeStepSpec {
     FractionOfCritical(Positive),
     /// An absolute step, s or ms.
     Absolute(Positive),
+    /// Automatic: this fraction, in (0, 1], of the running critical step (MODEL.md §8), set
+    /// at the start and again at every output row from the set-up limits and the contact
+    /// network as it is then (Hertz stiffness grows with the overlap, a grain with z contacts
+    /// oscillates up to √z faster; [`crate::dem::Simulation::running_critical_step`]).
+    /// Deterministic: the step changes only at output rows, from the state alone.
+    Auto(Positive),
+}
+
+impl TimeStepSpec {
+    /// The safety factor of an automatic step.
+    pub fn auto_safety(&self) -> Option<f64> {
+        match self {
+            TimeStepSpec::Auto(x) => Some(x.0),
+            _ => None,
+        }
+    }
 }
 
 /// A grain pair, or a grain and a wall, whose contact is written to `contacts.csv` at every
@@ -804,6 +820,16 @@ impl Scene {
         }
         if f.materials.is_empty() {
             return Err(self.error_at("materials", 0, "materials".into(), "at least one material is needed".into()));
+        }
+        if let Some(x) = f.time_step.auto_safety()
+            && x > 1.0
+        {
+            return Err(self.error_at(
+                "time_step",
+                0,
+                "time_step.Auto".into(),
+                format!("value {x} must lie in (0, 1]: it is the fraction of the running critical step"),
+            ));
         }
         for (k, m) in f.materials.iter().enumerate() {
             if f.materials[..k].iter().any(|o| o.name == m.name) {
@@ -1365,17 +1391,22 @@ impl Scene {
         // The critical step needs the mixed laws: probe with a tiny step first.
         st.dt = f64::MIN_POSITIVE;
         let probe = Simulation::new(st.clone(), 1).map_err(|e| self.error_at("materials", 0, "materials".into(), e.to_string()))?;
-        let critical = probe.critical_time_step().smallest();
+        // An automatic step starts from the running estimate (the contact network of a
+        // prepared specimen included); a fraction of the critical step keeps the set-up one.
+        let critical = match f.time_step {
+            TimeStepSpec::Auto(_) => probe.running_critical_step(),
+            _ => probe.critical_time_step().smallest(),
+        };
         st.dt = match f.time_step {
             TimeStepSpec::Absolute(dt) => dt.0 * u.factor(Dim::Time),
-            TimeStepSpec::FractionOfCritical(frac) => match critical {
+            TimeStepSpec::FractionOfCritical(frac) | TimeStepSpec::Auto(frac) => match critical {
                 Some(c) => frac.0 * c.dt,
                 None => {
                     return Err(self.error_at(
                         "time_step",
                         0,
                         "time_step".into(),
-                        "FractionOfCritical needs a contact law with a stiffness; give Absolute".into(),
+                        "FractionOfCritical and Auto need a contact law with a stiffness; give Absolute".into(),
                     ));
                 }
             },
@@ -1401,7 +1432,7 @@ impl Scene {
             section: final_shape.unwrap_or(sp.shape).section(),
             specimen_material: sp.material,
             dt_fraction: match f.time_step {
-                TimeStepSpec::FractionOfCritical(x) => Some(x.0),
+                TimeStepSpec::FractionOfCritical(x) | TimeStepSpec::Auto(x) => Some(x.0),
                 TimeStepSpec::Absolute(_) => None,
             },
             preparation,

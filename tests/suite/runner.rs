@@ -342,3 +342,63 @@ fn an_end_written_off_the_frame_thread_equals_the_inline_end() {
         }
     }
 }
+
+/// `scenes/dense_box.ron` with its time step replaced, run to the end (or its guard).
+fn dense_box_with_step(step: &str, tag: &str) -> (PathBuf, RunSummary) {
+    let path = root().join("scenes/dense_box.ron");
+    let text = std::fs::read_to_string(&path).unwrap().replace("time_step: FractionOfCritical(0.1)", step);
+    assert!(text.contains(step));
+    let scene = Scene::parse(&path, text).unwrap();
+    let out = out_dir(tag);
+    let summary = match run_scene(&scene, &out, 1, false) {
+        Ok(s) => s,
+        Err(e) => panic!("{e}"),
+    };
+    (out, summary)
+}
+
+/// The columns `names` of `timeseries.csv`, row by row.
+fn timeseries_columns(out: &Path, names: &[&str]) -> Vec<Vec<f64>> {
+    let mut r = csv::Reader::from_path(out.join("timeseries.csv")).unwrap();
+    let header = r.headers().unwrap().clone();
+    let at: Vec<usize> = names.iter().map(|n| header.iter().position(|h| h == *n).unwrap_or_else(|| panic!("no column {n}"))).collect();
+    r.records().map(|row| at.iter().map(|&k| row.as_ref().unwrap()[k].parse().unwrap()).collect()).collect()
+}
+
+#[test]
+fn an_automatic_step_follows_the_running_critical_step() {
+    // dense_box's pre-stressed packing: its network limit (block Gershgorin over the touching
+    // contacts, Tsuji dashpots) is 2.3× below the set-up estimate, and it changes as the
+    // packing relaxes against the walls. Under Auto(0.5) the step of every interval is half the
+    // running critical step written at the row that starts it, to the last bit.
+    let (out, s) = dense_box_with_step("time_step: Auto(0.5)", "auto-step");
+    assert_eq!(s.status, "completed", "{:?}", s.error);
+    assert!(s.time_step_warning.is_none(), "{:?}", s.time_step_warning);
+    let rows = timeseries_columns(&out, &["step", "dt", "critical_dt"]);
+    let mut changes = 0;
+    for w in rows.windows(2) {
+        let (before, after) = (&w[0], &w[1]);
+        // The row's dt is the step that reached it: set at the previous row.
+        assert_eq!(after[1], 0.5 * before[2], "at step {}", after[0]);
+        assert!(after[1] <= 0.5 * after[2] * (1.0 + 0.05), "the step stays near half the limit: {after:?}");
+        changes += usize::from(after[1] != before[1]);
+    }
+    assert!(changes >= rows.len() / 2, "the step follows the packing: {changes} changes in {} rows", rows.len());
+    let smallest = rows.iter().map(|r| r[2]).fold(f64::INFINITY, f64::min);
+    assert_eq!(s.running_critical_dt_min, Some(smallest));
+    // The set-up estimate (the lightest grain against one partner) misses the coordination.
+    let setup = s.critical_dt.unwrap();
+    assert!(smallest < 0.6 * setup, "the network's limit is stricter than the set-up one: {smallest:e} vs {setup:e}");
+}
+
+#[test]
+fn a_fixed_step_beyond_the_running_critical_step_is_reported() {
+    // The same packing at half the set-up estimate (the lightest grain against one partner):
+    // the set-up check passes, but the step is above the contact network's limit, 0.43 of
+    // the set-up estimate here. The summary says so at the first such row.
+    let (_, s) = dense_box_with_step("time_step: FractionOfCritical(0.5)", "fixed-step-warning");
+    let w = s.time_step_warning.expect("reported");
+    assert!(w.contains("exceeds the running critical step") && w.contains("contact network at grain"), "{w}");
+    let (_, ok) = dense_box_with_step("time_step: FractionOfCritical(0.1)", "fixed-step-fine");
+    assert!(ok.time_step_warning.is_none(), "{:?}", ok.time_step_warning);
+}
