@@ -24,7 +24,7 @@ use bevy::prelude::*;
 use bevy::time::TimeUpdateStrategy;
 use indicatif::{ProgressBar, ProgressStyle};
 
-use crate::dem::sim::StepStats;
+use crate::dem::sim::{StepStats, SystemChoice};
 use crate::dem::{SimState, Simulation};
 use crate::io::experiment_files::ExperimentFiles;
 use crate::io::run_files::{RunOutputs, RunSummary, write_state};
@@ -321,15 +321,17 @@ pub fn write_outputs(
             // The band analysis and the charts take seconds on a large specimen: a window
             // must not stall on them. The writer owns copies of what it reads.
             let (scene, st, stats, error) = (rec.scene.clone(), sim.state.clone(), sim.stats().clone(), status.error.clone());
+            let systems = sim.system_choices(threads);
             let files = files.zip(exp.cloned());
             rec.end_writer = Some(std::thread::spawn(move || {
                 let (files, exp) = files.map_or((None, None), |(f, e)| (Some(f), Some(e)));
-                write_run_end(outputs, files.zip(exp.as_ref()), &scene, &st, &stats, wall, threads, error)
+                write_run_end(outputs, files.zip(exp.as_ref()), &scene, &st, &stats, systems, wall, threads, error)
             }));
             status.writing_outputs = true;
         } else {
+            let systems = sim.system_choices(threads);
             let (summary, error) =
-                write_run_end(outputs, files.zip(exp), &rec.scene, &sim.state, sim.stats(), wall, threads, status.error.clone());
+                write_run_end(outputs, files.zip(exp), &rec.scene, &sim.state, sim.stats(), systems, wall, threads, status.error.clone());
             conclude(&mut status, summary, error, &control, &mut exit);
         }
     }
@@ -345,6 +347,7 @@ fn write_run_end(
     scene: &Scene,
     st: &SimState,
     stats: &StepStats,
+    systems: Vec<SystemChoice>,
     wall: f64,
     threads: usize,
     mut error: Option<String>,
@@ -357,7 +360,7 @@ fn write_run_end(
             }
         }
     }
-    match outputs.finish(scene, st, stats, wall, threads, error.clone()) {
+    match outputs.finish(scene, st, stats, systems, wall, threads, error.clone()) {
         Ok(summary) => (Some(summary), error),
         Err(e) => (None, Some(error.unwrap_or(format!("writing outputs: {e}")))),
     }

@@ -27,7 +27,7 @@ use std::time::Instant;
 
 use nalgebra::{UnitQuaternion, Vector3};
 use rayon::prelude::*;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
 use super::bonds::{BondLoad, BrokenBond, evaluate_bond};
@@ -218,6 +218,24 @@ struct Workspace {
     /// Rows of the implicit dashpot stage (reused allocation).
     dashpot_rows: Vec<DashpotRow>,
     stats: StepStats,
+}
+
+/// One optional system of a run, whether it runs and why ([`Simulation::system_choices`]).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SystemChoice {
+    pub system: String,
+    pub on: bool,
+    pub reason: String,
+}
+
+impl SystemChoice {
+    fn on(system: &str, reason: impl Into<String>) -> Self {
+        SystemChoice { system: system.into(), on: true, reason: reason.into() }
+    }
+
+    fn off(system: &str, reason: impl Into<String>) -> Self {
+        SystemChoice { system: system.into(), on: false, reason: reason.into() }
+    }
 }
 
 /// The thread pool, if the state is large enough to gain from it: below
@@ -660,6 +678,103 @@ impl Simulation {
             (Some(a), Some(b)) => Some(if b.dt < a.dt { b } else { a }),
             (a, b) => a.or(b),
         }
+    }
+
+    /// Which optional systems this run evaluates, and why (issue #14: model no more than a
+    /// scene needs). Each is decided by the scene's own data, which can change it: `rolling_shape`
+    /// per material, `normal_dashpot`, the bonds and membranes a scene or stage makes,
+    /// `--threads`, `skin`.
+    pub fn system_choices(&self, threads: usize) -> Vec<SystemChoice> {
+        let st = &self.state;
+        let mut out = vec![];
+        let present: Vec<u16> = {
+            let mut m = st.particles.material.clone();
+            m.extend(st.walls.iter().map(|w| w.material));
+            m.sort_unstable();
+            m.dedup();
+            m
+        };
+        let mut rolling = vec![];
+        for (k, &a) in present.iter().enumerate() {
+            for &b in &present[k..] {
+                if let Some(pp) = self.ws.table.try_get(a, b)
+                    && pp.rolling_shape > 0.0
+                {
+                    rolling.push(format!(
+                        "c_s = {} for {}–{}",
+                        pp.rolling_shape, st.materials[a as usize].name, st.materials[b as usize].name
+                    ));
+                }
+            }
+        }
+        out.push(if rolling.is_empty() {
+            SystemChoice::off("rolling resistance", "c_s = 0 for every pair present: the rolling law (4.20)–(4.24) is not evaluated")
+        } else {
+            SystemChoice::on("rolling resistance", rolling.join(", "))
+        });
+        let b = &st.bonds;
+        out.push(if b.bonds.is_empty() && b.broken.is_empty() {
+            SystemChoice::off("bonds", "no bonds listed or created: the beam law is not evaluated")
+        } else {
+            SystemChoice::on("bonds", format!("{} intact, {} broken", b.bonds.len(), b.broken.len()))
+        });
+        out.push(if st.membranes.is_empty() {
+            SystemChoice::off("membranes", "none in the scene")
+        } else {
+            let nodes: usize = st.membranes.iter().map(|m| m.nodes.len()).sum();
+            SystemChoice::on("membranes", format!("{} membranes, {nodes} nodes", st.membranes.len()))
+        });
+        // What the explicit dashpots cost in step: the damped against the undamped limit.
+        let under = |scheme: DashpotScheme| {
+            let mut s = st.clone();
+            s.normal_dashpot = scheme;
+            critical_time_step(&s, &self.ws.table).smallest()
+        };
+        let (damped, undamped) = (under(DashpotScheme::Explicit), under(DashpotScheme::Implicit));
+        let ratio = match (&damped, &undamped) {
+            (Some(d), Some(u)) if u.dt > 0.0 => d.dt / u.dt,
+            _ => 1.0,
+        };
+        out.push(match st.normal_dashpot {
+            DashpotScheme::Implicit => SystemChoice::on(
+                "implicit normal dashpots",
+                format!("normal_dashpot: Implicit; explicit dashpots would give {ratio:.3} of this critical step"),
+            ),
+            DashpotScheme::Explicit if ratio < 0.5 => SystemChoice::off(
+                "implicit normal dashpots",
+                format!(
+                    "explicit: the damped critical step is {ratio:.3} of the undamped one; normal_dashpot: Implicit would allow a {:.1}× larger step (MODEL.md §8)",
+                    1.0 / ratio
+                ),
+            ),
+            DashpotScheme::Explicit => {
+                SystemChoice::off("implicit normal dashpots", format!("explicit: the damped critical step is {ratio:.3} of the undamped one, no gain"))
+            }
+        });
+        let n = st.particles.len();
+        out.push(if threads > 1 && n >= PARALLEL_MIN_PARTICLES {
+            SystemChoice::on("thread pool", format!("{threads} threads, {n} particles ≥ {PARALLEL_MIN_PARTICLES}"))
+        } else if threads > 1 {
+            SystemChoice::off(
+                "thread pool",
+                format!("{n} particles < {PARALLEL_MIN_PARTICLES}: below it the fork–join latency exceeds the work; serial"),
+            )
+        } else {
+            SystemChoice::off("thread pool", "--threads 1")
+        });
+        let rebuilds = self.ws.stats.rebuilds;
+        let mean_r = if n > 0 { st.particles.radius.iter().sum::<f64>() / n as f64 } else { f64::NAN };
+        out.push(SystemChoice::on(
+            "neighbour lists",
+            format!(
+                "skin {:e} m = {:.3} r_mean; {rebuilds} rebuilds in {} steps{}",
+                st.skin,
+                st.skin / mean_r,
+                st.step,
+                if rebuilds > 0 { format!(" (one per {:.0} steps)", st.step as f64 / rebuilds as f64) } else { String::new() }
+            ),
+        ));
+        out
     }
 
     /// Mixed contact parameters.

@@ -13,7 +13,7 @@ use std::path::{Path, PathBuf};
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 
-use crate::dem::sim::StepStats;
+use crate::dem::sim::{StepStats, SystemChoice};
 use crate::dem::timestep::{CriticalStep, StepLimit};
 use crate::dem::{SimState, Simulation};
 use crate::io::atomic::write_atomic;
@@ -143,6 +143,9 @@ pub struct RunSummary {
     /// step that confinement or coordination overtook), with both values.
     #[serde(default)]
     pub time_step_warning: Option<String>,
+    /// Which optional systems ran, and why ([`Simulation::system_choices`]).
+    #[serde(default)]
+    pub systems: Vec<SystemChoice>,
     /// "completed" or "failed".
     pub status: String,
     pub error: Option<String>,
@@ -314,6 +317,7 @@ impl RunOutputs {
         scene: &Scene,
         st: &SimState,
         stats: &StepStats,
+        systems: Vec<SystemChoice>,
         wall_seconds: f64,
         threads: usize,
         error: Option<String>,
@@ -379,6 +383,7 @@ impl RunOutputs {
             running_critical_dt_min: self.running_min.as_ref().map(|l| l.dt),
             running_critical_mode: self.running_min.map(|l| l.mode),
             time_step_warning: self.time_step_warning,
+            systems,
             dashpot_sweeps_per_step: if st.step > 0 { stats.dashpot_sweeps as f64 / st.step as f64 } else { 0.0 },
             status: if error.is_some() { "failed".into() } else { "completed".into() },
             error,

@@ -139,3 +139,31 @@ fn implicit_dashpots_conserve_momentum_and_ignore_the_thread_count() {
     eprintln!("damping {:e} J of {:e} supplied, residual {:e}", e.damping, e.supplied(), e.balance_residual());
     assert!(e.damping > 0.5 * e.supplied(), "the heavy dashpots took only {:e} of {:e} J", e.damping, e.supplied());
 }
+
+#[test]
+fn the_summary_says_which_systems_a_run_evaluates_and_recommends_implicit_dashpots_where_they_pay() {
+    // ζ = 4 against the wall (Table 5.1's D_n on the smallest grains). The critical step is
+    // the estimate's: its binding mode is the grain–grain spring of the same grain (m* = m/2,
+    // so ζ = 4√2), whose damped limit is √33 − √32 = 0.088 of the undamped one. The run's
+    // report must name the 11.4× gain of the implicit scheme; under it the choice is on.
+    // ζ = 0.1 costs 13 % (√(1+0.02) − 0.141): no recommendation below a factor 2.
+    let choice = |zeta: f64, scheme: DashpotScheme| {
+        let (mut st, _) = resting_grain(zeta, 0.05, scheme);
+        st.allow_above_critical = true;
+        let sim = Simulation::new(st, 1).unwrap();
+        let all = sim.system_choices(1);
+        let names: Vec<&str> = all.iter().map(|c| c.system.as_str()).collect();
+        assert_eq!(names, ["rolling resistance", "bonds", "membranes", "implicit normal dashpots", "thread pool", "neighbour lists"]);
+        assert!(!all[0].on && !all[1].on && !all[2].on && !all[4].on, "{all:?}");
+        all[3].clone()
+    };
+    let explicit = choice(4.0, DashpotScheme::Explicit);
+    assert!(
+        !explicit.on && explicit.reason.contains("0.088 of the undamped one") && explicit.reason.contains("11.4× larger step"),
+        "{explicit:?}"
+    );
+    let implicit = choice(4.0, DashpotScheme::Implicit);
+    assert!(implicit.on && implicit.reason.contains("would give 0.088"), "{implicit:?}");
+    let light = choice(0.1, DashpotScheme::Explicit);
+    assert!(!light.on && light.reason.contains("no gain"), "{light:?}");
+}
