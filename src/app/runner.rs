@@ -54,19 +54,28 @@ pub struct DemSimulation(pub Simulation);
 pub struct DemExperiment(pub Experiment);
 
 /// The experiment's files ([`ExperimentFiles`]): its rows, the reference state when loading
-/// starts, and what it writes at the end.
+/// starts, and what it writes at the end; and that reference state itself, for a renderer
+/// (the lab's fields, band and REVs are measured from it, as `homogenise` measures them).
 #[derive(Resource)]
-pub struct DemExperimentFiles(Option<ExperimentFiles>);
+pub struct DemExperimentFiles {
+    files: Option<ExperimentFiles>,
+    reference: Option<SimState>,
+}
 
 impl DemExperimentFiles {
-    /// Saves the reference state if the experiment asks for one now.
+    /// Saves the reference state if the experiment asks for one now, and keeps a copy.
     fn keep_reference(&mut self, exp: &mut Experiment, sim: &Simulation) -> Result<(), String> {
-        match (exp.take_reference_request(), self.0.as_mut()) {
-            (Some(step), Some(files)) => {
-                files.save_reference(&sim.state).map_err(|e| format!("saving the reference state at step {step}: {e}"))
-            }
-            _ => Ok(()),
+        let Some(step) = exp.take_reference_request() else { return Ok(()) };
+        self.reference = Some(sim.state.clone());
+        match self.files.as_mut() {
+            Some(files) => files.save_reference(&sim.state).map_err(|e| format!("saving the reference state at step {step}: {e}")),
+            None => Ok(()),
         }
+    }
+
+    /// The state at the start of loading (the experiment's reference), once loading began.
+    pub fn reference(&self) -> Option<&SimState> {
+        self.reference.as_ref()
     }
 }
 
@@ -292,7 +301,7 @@ pub fn write_outputs(
         }
         if let Some(exp) = experiment.as_mut() {
             let row = exp.0.record(&sim.state);
-            if let Some(Some(files)) = experiment_files.as_mut().map(|f| f.0.as_mut())
+            if let Some(Some(files)) = experiment_files.as_mut().map(|f| f.files.as_mut())
                 && let Err(e) = files.record(&row)
             {
                 status.error.get_or_insert(format!("writing experiment.csv: {e}"));
@@ -313,7 +322,7 @@ pub fn write_outputs(
     if ending || status.error.is_some() {
         let rec = &mut *rec;
         let outputs = rec.outputs.take().expect("outputs are finished once");
-        let files = experiment_files.as_mut().and_then(|f| f.0.take());
+        let files = experiment_files.as_mut().and_then(|f| f.files.take());
         let exp = experiment.as_ref().map(|e| &e.0);
         let (wall, threads) = (wall, rec.threads);
         status.finished = true;
@@ -438,7 +447,8 @@ impl DemRun {
         let experiment = match plan {
             Some(plan) => {
                 let mut exp = Experiment::start(plan, &mut sim);
-                let mut files = DemExperimentFiles(Some(ExperimentFiles::create(out).map_err(|e| RunError::Io(out.into(), e))?));
+                let files = ExperimentFiles::create(out).map_err(|e| RunError::Io(out.into(), e))?;
+                let mut files = DemExperimentFiles { files: Some(files), reference: None };
                 files.keep_reference(&mut exp, &sim).map_err(|e| RunError::Io(out.into(), std::io::Error::other(e)))?;
                 Some((DemExperiment(exp), files))
             }

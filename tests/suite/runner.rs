@@ -266,23 +266,7 @@ fn an_end_written_off_the_frame_thread_equals_the_inline_end() {
     // so that no frame waits on it: the files must be those the headless runner writes, and
     // the status must say "writing" until the summary arrives. A 200-grain cylinder with a short
     // relaxation and a short load, so that every experiment output is written.
-    let text = r#"(
-    version: 1,
-    units: Thesis,
-    materials: [
-        (name: "quartz", density: 1.5, youngs_modulus: 94000, poisson_ratio: 0.1, normal_damping: Restitution(0.5)),
-        (name: "steel", density: 7.8e-3, youngs_modulus: 210000, poisson_ratio: 0.3, rigid: true),
-    ],
-    specimen: (shape: Cylinder(diameter: 3.06, height: 6.1), count: 200, material: "quartz", wall_material: "steel", drive: Layers(thickness: 0.5)),
-    stages: [
-        Relax(damping: 50, energy_ratio: 1e-2, max_duration: 2),
-        Load(strain_rate: 0.005, until_strain: 0.002),
-    ],
-    time_step: FractionOfCritical(0.5),
-    duration: 50,
-    output_interval: 0.05,
-)"#;
-    let scene = Scene::parse(&root().join("scenes/end_off_thread.ron"), text.to_string()).unwrap();
+    let scene = Scene::load(&root().join("tests/scenes/cylinder_200.ron")).unwrap();
     let run = |name: &str, off_thread: bool| -> (PathBuf, bool) {
         let out = out_dir(name);
         let mut app = headless_app(&scene, &out, 1, false).unwrap();
@@ -301,6 +285,11 @@ fn an_end_written_off_the_frame_thread_equals_the_inline_end() {
         assert!(status.finished && status.error.is_none(), "{:?}", status.error);
         let summary = status.summary.as_ref().expect("the summary arrives");
         assert!(summary.outputs.iter().any(|o| o == "experiment.json"), "{:?}", summary.outputs);
+        // The runner keeps the state at the start of loading for a renderer: the one it saved.
+        let kept = app.world().resource::<shearlab::app::runner::DemExperimentFiles>().reference().expect("loading began").clone();
+        let json: serde_json::Value = serde_json::from_slice(&read(&out, "experiment.json")).unwrap();
+        assert_eq!(Some(kept.step), json["load_start_step"].as_u64());
+        assert!(kept == shearlab::io::study_files::load_state(&out, kept.step).unwrap(), "the kept reference is the saved one");
         (out, seen_writing)
     };
     let (inline, inline_writing) = run("end-inline", false);

@@ -34,7 +34,9 @@ use bevy::window::{PresentMode, WindowResolution};
 use crate::analysis::homogenisation::field::{RevRow, rev_field};
 use crate::analysis::specimen_band::{BandScore, analyse_specimen_band, specimen_of};
 use crate::app::recording::{DemRecording, RecordingOptions, RecordingPlugin, Sink};
-use crate::app::runner::{DemClock, DemControl, DemExperiment, DemPlugin, DemRecorder, DemRun, DemSimulation, DemStatus, DemSystems};
+use crate::app::runner::{
+    DemClock, DemControl, DemExperiment, DemExperimentFiles, DemPlugin, DemRecorder, DemRun, DemSimulation, DemStatus, DemSystems,
+};
 use crate::dem::SimState;
 use crate::io::chart::ColourRange;
 use crate::io::experiment_files::{EXPERIMENT_BOUNDARY_D50, ExperimentCsvRow, read_experiment_rows};
@@ -607,16 +609,17 @@ fn follow_run(
     sim: Res<DemSimulation>,
     clock: Res<DemClock>,
     experiment: Option<Res<DemExperiment>>,
+    experiment_files: Option<Res<DemExperimentFiles>>,
     mut recording: Option<ResMut<DemRecording>>,
 ) {
     let st = &sim.0.state;
-    if let Some(exp) = experiment.as_ref()
-        && let Some(load) = exp.0.load_start_step()
-        && lab.reference_state.step != load
-        && st.step >= load
+    // The reference is the state at the start of loading, as the runner kept it at that very
+    // step (not the first frame's state after it).
+    if let Some(reference) = experiment_files.as_ref().and_then(|f| f.reference())
+        && lab.reference_state.step != reference.step
         && lab.replay.is_none()
     {
-        lab.reference_state = st.clone();
+        lab.reference_state = reference.clone();
         lab.dirty = true;
     }
     if clock.last_output_step != lab.last_history_step && lab.replay.is_none() {
@@ -678,7 +681,7 @@ fn follow_run(
         let d_r = lab.rev_size_d50 * crate::analysis::homogenisation::d50(&current);
         lab.rev_job.start_if_due(st.step, REFRESH_EVERY, move || rev_field(&reference, &current, d_r));
     }
-    let loading = experiment.as_ref().is_some_and(|e| e.0.load_start_step().is_some_and(|l| st.step > l));
+    let loading = experiment_files.as_ref().and_then(|f| f.reference()).is_some_and(|r| st.step > r.step);
     if (loading || lab.replay.is_some()) && lab.reference_state.step < st.step {
         let (reference, current) = (lab.reference_state.clone(), st.clone());
         lab.band_job.start_if_due(st.step, REFRESH_EVERY, move || live_band(&reference, &current));
@@ -694,6 +697,44 @@ pub fn live_band(reference: &SimState, current: &SimState) -> LiveBand {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_lab_measures_from_the_state_at_the_start_of_loading_and_runs_the_live_band() {
+        // A live run reaching its loading stage (found by the "band forming" screenshot: the
+        // lab took the first frame's state after the load start as its reference, and again on
+        // every frame, so rotations read 0 and the live band never started).
+        let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+        let scene = Scene::load(&root.join("tests/scenes/cylinder_200.ron")).unwrap();
+        let out = root.join("target/test-out/lab-reference");
+        let _ = std::fs::remove_dir_all(&out);
+        let mut app = crate::app::runner::headless_app(&scene, &out, 1, false).unwrap();
+        let st = app.world().resource::<DemSimulation>().0.state.clone();
+        let options = LabOptions {
+            scene: scene.path.clone(),
+            scenes_dir: root.join("scenes"),
+            out_root: out.clone(),
+            threads: 1,
+            replay: None,
+            self_test: None,
+        };
+        app.insert_resource(Lab::new(options, &st)).add_systems(Update, follow_run);
+        crate::app::runner::finish_plugins(&mut app);
+        let (mut band_started, mut references) = (false, std::collections::BTreeSet::new());
+        for _ in 0..10_000 {
+            app.update();
+            let lab = app.world().resource::<Lab>();
+            band_started |= lab.band_job.is_running() || lab.band_job.last.is_some();
+            references.insert(lab.reference_state.step);
+            if app.world().resource::<DemStatus>().finished {
+                break;
+            }
+        }
+        let load = app.world().resource::<DemExperiment>().0.load_start_step().expect("loading began");
+        let lab = app.world().resource::<Lab>();
+        assert!(load > 0 && lab.reference_state.step == load, "reference at step {}, loading began at {load}", lab.reference_state.step);
+        assert_eq!(references, [0, load].into(), "the initial state, then the load start: never a later one");
+        assert!(band_started, "the live band runs once loading has begun");
+    }
 
     #[test]
     fn the_physics_gets_its_share_of_the_frame_within_bounds() {
