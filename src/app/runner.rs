@@ -341,6 +341,8 @@ impl DemRun {
     /// Builds the simulation of `scene` and creates its outputs in `out`.
     pub fn new(scene: &Scene, out: &Path, threads: usize, progress: bool) -> Result<DemRun, RunError> {
         let (mut sim, plan) = scene.build_experiment(threads).map_err(RunError::Scene)?;
+        // The energy guard checks each output interval against what it was given.
+        sim.set_guard_window((scene.output_interval() / sim.state.dt).round() as u64);
         let outputs = RunOutputs::create(out, scene, &sim).map_err(|e| RunError::Io(out.into(), e))?;
         let experiment = match plan {
             Some(plan) => {

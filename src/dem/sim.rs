@@ -13,9 +13,11 @@
 //!    accurate; plain velocity Verlet feeds v_{n+½} to the dashpot, which lags by Δt/2 and
 //!    makes restitution first-order in Δt.
 //! 4. **kick**: v += Δt/2 · f/m; kinetic energy and external power.
-//! 5. **guard**: a non-finite value, or mechanical energy growing past
-//!    [`ENERGY_GROWTH_FACTOR`] × all energy ever supplied, stops the run with an error naming
-//!    the step and the particle.
+//! 5. **guard**: a non-finite value (checked after the drift, before the neighbour grid sees
+//!    the positions), a grain outside the run's domain ([`DOMAIN_PADDING`]), an overlap beyond
+//!    [`MAX_OVERLAP_FRACTION`] of a radius, or energy created within one guard window (the
+//!    output interval) beyond [`Simulation::energy_tolerance`] × what that window was given,
+//!    stops the run with an error naming the step, the grain and the quantity.
 //!
 //! Determinism: every reduction runs over fixed chunks in a fixed order, and every grain sums
 //! its forces in one canonical order (body force, its pairs as i in list order, its pairs as j
@@ -35,7 +37,7 @@ use super::contact::{ContactKinematics, ContactState, PairContact, WallContact, 
 use super::material::{Material, MaterialError, PairTable};
 use super::neighbor::CellGrid;
 use super::particles::{Motion, Particles};
-use super::state::{DashpotScheme, LeverArm, SimState, WallRadius};
+use super::state::{DashpotScheme, EnergyLedger, LeverArm, SimState, WallRadius};
 use super::timestep::{CriticalStep, critical_time_step};
 use super::walls::{Wall, WallColliders};
 
@@ -51,16 +53,69 @@ pub const PARALLEL_MIN_PARTICLES: usize = 4096;
 pub const MAX_THREADS: usize = 256;
 /// Particles per task in the integration loops, and per partial sum.
 pub const PARTICLE_CHUNK: usize = 256;
-/// The guard's threshold on the energy balance. The residual
-/// R = (kinetic + elastic − gravity work + dissipated) − (initial + external work)
-/// is zero in exact arithmetic; it may not exceed this multiple of the energy the run was
-/// given (initial mechanical energy, positive work of walls and drives, and the largest
-/// potential energy gravity has released). A stable Verlet step near its limit (0.95 Δt_c)
-/// shows up to ~10× the true kinetic energy at full steps (its shadow energy is
-/// ½mv²(1−(ωΔt/2)²) + ½kx²); an unstable one grows by ~1.9× per step and passes 20× within a
-/// few dozen steps. Gravity's work is not counted as supply where it is given back (a grain
-/// bouncing ever higher would otherwise hide its own growth).
+/// The largest tolerance of the energy guard (see [`energy_tolerance`]): a step at or above its
+/// estimated limit (a stability study) may create up to this multiple of the energy a window
+/// was given. A stable Verlet step near its limit (0.95 Δt_c) shows up to ~10× the true
+/// energy at full steps (its shadow energy is ½mv²(1−(ωΔt/2)²) + ½kx²); an unstable one grows
+/// by ~1.9× per step and passes 20× within five steps.
 pub const ENERGY_GROWTH_FACTOR: f64 = 20.0;
+
+/// The smallest tolerance of the energy guard, for steps far below their limit: 1e-3 of what
+/// a window was given. Measured worst windows (energy created / given): hertz_impact 1.2e-5
+/// (Δt/Δt_c = 0.015), dense_box 4.3e-3 (Δt/Δt_c = 0.1, whose own tolerance is 0.05).
+pub const ENERGY_TOLERANCE_FLOOR: f64 = 1e-3;
+
+/// A guard window spans at least this many steps, however short the output interval: an
+/// unstable step grows the energy ~1.9× per step, which a one-step window (created ≈ 0.9 ×
+/// given) would never flag; over 16 steps it is 1.9¹⁶ ≈ 3e4 ≫ [`ENERGY_GROWTH_FACTOR`].
+pub const GUARD_MIN_WINDOW_STEPS: u64 = 16;
+
+/// Steps per guard window of a simulation that is not told its output interval
+/// ([`Simulation::set_guard_window`]; the runner sets it to the output interval).
+pub const DEFAULT_GUARD_WINDOW_STEPS: u64 = 1000;
+
+/// Energy the ledger's sums may be off by through rounding alone, as a fraction of all the
+/// energy the run was ever given (n steps of f64 sums: ~n ε, 1e-9 at n = 1e7).
+pub const ENERGY_ROUNDOFF: f64 = 1e-9;
+
+/// The energy guard's tolerance for a step at the fraction c = Δt/Δt_c of its smallest
+/// critical step: energy created within a window may not exceed this multiple of the energy
+/// the window was given (mechanical energy at its start, the positive work of walls, drives
+/// and growth in it, and gravity's positive work in it).
+///
+/// Derivation: velocity Verlet conserves a shadow energy H̃ = ½mv²(1 − c²) + ½kx² of a linear
+/// spring (c = ωΔt/2, Δt_c = 2/ω), so the energy measured at full steps swings within
+/// [H̃, H̃/(1 − c²)]: up to c²/(1 − c²) of the energy in the mode, which is at most what the
+/// window was given. A contact that opens inside a step is first felt at an overlap ≤ vΔt,
+/// an error of ≤ ½k(vΔt)² = 4c² × ½mv² per impact. Together ≤ 5c²/(1 − c²), the tolerance;
+/// below [`ENERGY_TOLERANCE_FLOOR`] and above [`ENERGY_GROWTH_FACTOR`] (c → 1) it is clamped.
+/// Δt_c is the smallest critical step of the state (MODEL.md §8), a Rayleigh or spring limit
+/// at or below 2/ω, so c here is at least the true ωΔt/2.
+pub fn energy_tolerance(c: Option<f64>) -> f64 {
+    match c {
+        Some(c) if c < 1.0 => (5.0 * c * c / (1.0 - c * c)).clamp(ENERGY_TOLERANCE_FLOOR, ENERGY_GROWTH_FACTOR),
+        Some(_) => ENERGY_GROWTH_FACTOR,
+        None => ENERGY_TOLERANCE_FLOOR,
+    }
+}
+
+/// The largest overlap δ a contact may reach, as a fraction of the smaller radius of the pair
+/// (of the grain's radius against a wall). Hertz's law (MODEL.md §3, (4.12)) assumes a
+/// contact radius a = √(R* δ) small against R*: at δ = 0.25 r between equal grains
+/// (R* = r/2) a/R* = 0.71, far outside its validity, and elastic quartz or glass grains would
+/// have crushed long before (their yield strains are ~1e-2). The shipped scenes stay below
+/// it: the largest intended overlap is Fig 4.5's 0.12 r₁, lattice packings start at ≤ 0.05 r₀,
+/// inflation stops at its target coordination with overlaps of a few 1e-3 r. An overlap past
+/// it means a grain passed through another or through a wall: a time step too large for the
+/// impact speed, or a scene that starts overlapped.
+pub const MAX_OVERLAP_FRACTION: f64 = 0.25;
+
+/// The run's domain is the bounding box of the initial grains (centre ± radius) and walls
+/// (reference points, boxes' corners), widened on every side by its largest edge or this many
+/// largest grain diameters, whichever is more. A grain outside it has left everything it
+/// could touch (walls move at constant velocity, and the box contains every wall's start),
+/// which only a grain shot out of the specimen does.
+pub const DOMAIN_PADDING: f64 = 10.0;
 
 /// Sweeps of the implicit dashpot stage stop when no impulse changes by more than this
 /// fraction of the largest one (or after [`IMPLICIT_DASHPOT_MAX_SWEEPS`]). On the reduced
@@ -90,10 +145,20 @@ pub enum SimError {
     TimeStepAboveCritical { dt: f64, critical: f64, mode: String },
     #[error("non-finite {quantity} of particle {particle} at step {step} (t = {time:e} s): the integration diverged")]
     NonFinite { step: u64, time: f64, particle: usize, quantity: &'static str },
+    #[error("non-finite {quantity} of wall '{wall}' at step {step} (t = {time:e} s)")]
+    NonFiniteWall { step: u64, time: f64, wall: String, quantity: &'static str },
     #[error(
-        "energy grows without a source at step {step} (t = {time:e} s): the integration created {energy:e} J, more than {factor}× the {supplied:e} J the run was given; fastest particle {particle}. The time step {dt:e} s is probably above the stable limit"
+        "particle {particle} left the domain at step {step} (t = {time:e} s): position ({:e}, {:e}, {:e}) m is outside [{:e}, {:e}] × [{:e}, {:e}] × [{:e}, {:e}] m, speed {speed:e} m/s. It was shot out of the packing: look for a time step too large for the impact speeds, or overlapping grains at the start", position[0], position[1], position[2], lo[0], hi[0], lo[1], hi[1], lo[2], hi[2]
     )]
-    EnergyGrowth { step: u64, time: f64, particle: usize, energy: f64, supplied: f64, factor: f64, dt: f64 },
+    LeftDomain { step: u64, time: f64, particle: usize, position: [f64; 3], lo: [f64; 3], hi: [f64; 3], speed: f64 },
+    #[error(
+        "overlap of particle {particle} with {partner} at step {step} (t = {time:e} s): δ = {overlap:e} m is {fraction:.3} of the radius {radius:e} m, beyond {limit} (Hertz holds for small δ/r only). A grain passed into another or into a wall: the time step {dt:e} s is too large for the impact speed, or the scene starts with grains overlapping"
+    )]
+    Overlap { step: u64, time: f64, particle: usize, partner: String, overlap: f64, radius: f64, fraction: f64, limit: f64, dt: f64 },
+    #[error(
+        "energy grows without a source at step {step} (t = {time:e} s): the integration created {energy:e} J since step {window_start}, more than {factor:e}× the {supplied:e} J that interval was given; fastest particle {particle}. The time step {dt:e} s is probably above the stable limit"
+    )]
+    EnergyGrowth { step: u64, time: f64, particle: usize, energy: f64, supplied: f64, factor: f64, dt: f64, window_start: u64 },
 }
 
 /// Totals of the bond and membrane loads of one evaluation.
@@ -153,12 +218,13 @@ impl<'a, T> DisjointSlices<'a, T> {
     }
 }
 
-/// Partial sums of one chunk of contacts.
+/// Partial sums of one chunk of contacts, and its deepest overlap.
 #[derive(Debug, Clone, Copy, Default)]
 struct ContactSums {
     elastic: f64,
     friction: f64,
     damping: f64,
+    deepest: Deepest,
 }
 
 impl ContactSums {
@@ -166,7 +232,22 @@ impl ContactSums {
         self.elastic += o.elastic;
         self.friction += o.friction;
         self.damping += o.damping;
+        if o.deepest.fraction > self.deepest.fraction {
+            self.deepest = o.deepest;
+        }
     }
+}
+
+/// The deepest overlap of an evaluation: δ over the smaller radius of the pair (the grain's
+/// against a wall), with its contact (the first in list order on ties).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+struct Deepest {
+    fraction: f64,
+    overlap: f64,
+    grain: u32,
+    /// The partner grain, or the wall index with `wall`.
+    partner: u32,
+    wall: bool,
 }
 
 /// Counters and per-stage wall-clock timers (s, cumulative) a profiler or the benchmark
@@ -218,6 +299,16 @@ struct Workspace {
     /// Rows of the implicit dashpot stage (reused allocation).
     dashpot_rows: Vec<DashpotRow>,
     stats: StepStats,
+    /// The deepest overlap of the last force evaluation.
+    deepest: Deepest,
+    /// The run's domain, m ([`DOMAIN_PADDING`]).
+    domain: (Vector3<f64>, Vector3<f64>),
+    /// The ledger at the start of the current guard window, and that step.
+    window: (EnergyLedger, u64),
+    /// Steps per guard window.
+    window_steps: u64,
+    /// The energy guard's tolerance ([`energy_tolerance`]).
+    energy_tolerance: f64,
 }
 
 /// The thread pool, if the state is large enough to gain from it: below
@@ -285,7 +376,8 @@ fn eval_pair(view: View, table: &PairTable, c: &mut PairContact, dt: f64) -> Opt
     let resp = evaluate(p, &k, &mut c.state, dt, view.implicit);
     let arm = n.cross(&resp.tangential);
     let out = PairOut { force_i: resp.force, torque_i: arm * bi + resp.moment, torque_j: arm * bj - resp.moment, friction: resp.friction };
-    Some((out, ContactSums { elastic: resp.energy, friction: resp.friction, damping: resp.damping }))
+    let deepest = Deepest { fraction: delta / ri.min(rj), overlap: delta, grain: c.i, partner: c.j, wall: false };
+    Some((out, ContactSums { elastic: resp.energy, friction: resp.friction, damping: resp.damping, deepest }))
 }
 
 /// m* of a grain pair: m_i m_j/(m_i + m_j), with a grain of prescribed velocity infinitely
@@ -337,7 +429,8 @@ fn eval_wall(
     };
     let resp = evaluate(table.get(view.mat[a], wall.material), &kin, &mut c.state, dt, view.implicit);
     let out = JOut { force: resp.force, torque: n.cross(&resp.tangential) * b + resp.moment, friction: resp.friction };
-    Some((out, ContactSums { elastic: resp.energy, friction: resp.friction, damping: resp.damping }))
+    let deepest = Deepest { fraction: hit.overlap / view.r[a], overlap: hit.overlap, grain: c.grain, partner: c.wall as u32, wall: true };
+    Some((out, ContactSums { elastic: resp.energy, friction: resp.friction, damping: resp.damping, deepest }))
 }
 
 /// The unit quaternion of the rotation vector `rot` (angle |rot|, rad), exp(rot/2). For the
@@ -588,6 +681,8 @@ impl Simulation {
             None
         };
         let colliders = WallColliders::new(&state.walls);
+        let domain = domain_of(&state);
+        let energy_tolerance = energy_tolerance(critical_time_step(&state, &table).smallest().map(|c| state.dt / c.dt));
         let mut sim = Simulation {
             state,
             ws: Workspace {
@@ -613,6 +708,11 @@ impl Simulation {
                 bond_out: vec![],
                 dashpot_rows: vec![],
                 stats: StepStats::default(),
+                deepest: Deepest::default(),
+                domain,
+                window: (EnergyLedger::default(), 0),
+                window_steps: DEFAULT_GUARD_WINDOW_STEPS,
+                energy_tolerance,
             },
         };
         sim.rebuild_neighbours()?;
@@ -623,7 +723,25 @@ impl Simulation {
             sim.state.energy.kinetic = sim.forces_and_kick(0.0, false)[0];
             sim.state.energy.initial = sim.state.energy.mechanical();
         }
+        sim.ws.window = (sim.state.energy.clone(), sim.state.step);
         Ok(sim)
+    }
+
+    /// Sets the guard window to `steps` steps (at least [`GUARD_MIN_WINDOW_STEPS`]): the
+    /// energy created within each window is checked against what that window was given. The
+    /// runner sets it to the output interval; the default is [`DEFAULT_GUARD_WINDOW_STEPS`].
+    pub fn set_guard_window(&mut self, steps: u64) {
+        self.ws.window_steps = steps.max(GUARD_MIN_WINDOW_STEPS);
+    }
+
+    /// The energy guard's tolerance of this run ([`energy_tolerance`] at its Δt/Δt_c).
+    pub fn energy_tolerance(&self) -> f64 {
+        self.ws.energy_tolerance
+    }
+
+    /// The run's domain (lower and upper corner, m; see [`DOMAIN_PADDING`]).
+    pub fn domain(&self) -> (Vector3<f64>, Vector3<f64>) {
+        self.ws.domain
     }
 
     /// Replaces the materials as [`Simulation::set_materials`] does, unless the time step is
@@ -690,6 +808,7 @@ impl Simulation {
         self.kick_drift(dt);
         let t1 = Instant::now();
         self.ws.stats.kick_drift_seconds += (t1 - t0).as_secs_f64();
+        self.check_drift()?;
         let wall_travel = self.state.walls.iter().zip(&self.ws.ref_wall).map(|(w, r)| (w.position - r).norm()).fold(0.0, f64::max);
         let d = self.ws.max_displacement + self.ws.max_growth;
         if 2.0 * d > self.state.skin || d + wall_travel > self.state.skin {
@@ -708,7 +827,54 @@ impl Simulation {
         e.gravity_released = e.gravity_released.max(e.gravity_work);
         self.state.time += dt;
         self.state.step += 1;
-        self.guard()
+        self.guard()?;
+        if self.state.step - self.ws.window.1 >= self.ws.window_steps {
+            self.ws.window = (self.state.energy.clone(), self.state.step);
+        }
+        Ok(())
+    }
+
+    /// After the drift, before the neighbour grid bins the positions: every position,
+    /// velocity and wall is finite, and every grain inside the domain. Reports the step being
+    /// taken.
+    fn check_drift(&self) -> Result<(), SimError> {
+        let st = &self.state;
+        let (step, time) = (st.step + 1, st.time + st.dt);
+        let p = &st.particles;
+        let (lo, hi) = self.ws.domain;
+        let finite = |v: &Vector3<f64>| v.iter().all(|c| c.is_finite());
+        for w in &st.walls {
+            for (quantity, ok) in [("position", finite(&w.position)), ("velocity", finite(&w.velocity))] {
+                if !ok {
+                    return Err(SimError::NonFiniteWall { step, time, wall: w.name.clone(), quantity });
+                }
+            }
+        }
+        for (i, x) in p.position.iter().enumerate() {
+            // One comparison per coordinate in the common case: NaN fails both.
+            if (0..3).all(|a| x[a] >= lo[a] && x[a] <= hi[a]) {
+                continue;
+            }
+            for (quantity, v) in [("position", x), ("velocity", &p.velocity[i]), ("angular velocity", &p.angular_velocity[i])] {
+                if !finite(v) {
+                    return Err(SimError::NonFinite { step, time, particle: i, quantity });
+                }
+            }
+            return Err(SimError::LeftDomain {
+                step,
+                time,
+                particle: i,
+                position: [x.x, x.y, x.z],
+                lo: [lo.x, lo.y, lo.z],
+                hi: [hi.x, hi.y, hi.z],
+                speed: p.velocity[i].norm(),
+            });
+        }
+        if let Some(i) = p.velocity.iter().zip(&p.angular_velocity).position(|(v, w)| !(finite(v) && finite(w))) {
+            let quantity = if finite(&p.velocity[i]) { "angular velocity" } else { "velocity" };
+            return Err(SimError::NonFinite { step, time, particle: i, quantity });
+        }
+        Ok(())
     }
 
     /// Steps `n` times, stopping at the first error.
@@ -1092,6 +1258,7 @@ impl Simulation {
             ws.stats.dashpot_sweeps += stage.sweeps as u64;
             ws.stats.dashpot_seconds += t_dashpot.elapsed().as_secs_f64();
         }
+        ws.deepest = sums.deepest;
         let e = &mut st.energy;
         e.elastic = sums.elastic + extra.elastic;
         e.friction += sums.friction;
@@ -1248,8 +1415,27 @@ impl Simulation {
             }
             return Err(SimError::NonFinite { step: st.step, time: st.time, particle: 0, quantity: "contact energy" });
         }
-        let supplied = e.supplied();
-        if e.balance_residual() > ENERGY_GROWTH_FACTOR * supplied {
+        let d = self.ws.deepest;
+        if d.fraction > MAX_OVERLAP_FRACTION {
+            let partner = if d.wall { format!("wall '{}'", st.walls[d.partner as usize].name) } else { format!("particle {}", d.partner) };
+            return Err(SimError::Overlap {
+                step: st.step,
+                time: st.time,
+                particle: d.grain as usize,
+                partner,
+                overlap: d.overlap,
+                radius: d.overlap / d.fraction,
+                fraction: d.fraction,
+                limit: MAX_OVERLAP_FRACTION,
+                dt: st.dt,
+            });
+        }
+        // Energy created in this window against what the window was given.
+        let (w, window_start) = (&self.ws.window.0, self.ws.window.1);
+        let created = e.balance_residual() - w.balance_residual();
+        let supplied = w.mechanical() + (e.energy_input - w.energy_input) + (e.gravity_work - w.gravity_work).max(0.0);
+        let tolerance = self.ws.energy_tolerance;
+        if created > tolerance * supplied + ENERGY_ROUNDOFF * e.supplied() {
             let particle = (0..p.len())
                 .max_by(|&a, &b| {
                     let ke = |i: usize| p.mass[i] * p.velocity[i].norm_squared() + p.inertia[i] * p.angular_velocity[i].norm_squared();
@@ -1260,14 +1446,38 @@ impl Simulation {
                 step: st.step,
                 time: st.time,
                 particle,
-                energy: e.balance_residual(),
+                energy: created,
                 supplied,
-                factor: ENERGY_GROWTH_FACTOR,
+                factor: tolerance,
                 dt: st.dt,
+                window_start,
             });
         }
         Ok(())
     }
+}
+
+/// The domain of `st` (see [`DOMAIN_PADDING`]): lower and upper corner, m.
+fn domain_of(st: &SimState) -> (Vector3<f64>, Vector3<f64>) {
+    let mut lo = Vector3::repeat(f64::INFINITY);
+    let mut hi = Vector3::repeat(f64::NEG_INFINITY);
+    let p = &st.particles;
+    for (x, r) in p.position.iter().zip(&p.radius) {
+        lo = lo.inf(&x.add_scalar(-r));
+        hi = hi.sup(&x.add_scalar(*r));
+    }
+    for w in &st.walls {
+        let half = match w.shape {
+            super::walls::WallShape::Cuboid { half_extents } => half_extents,
+            super::walls::WallShape::CylinderInside { radius } => Vector3::new(radius, radius, 0.0),
+            super::walls::WallShape::HalfSpace { .. } => Vector3::zeros(),
+        };
+        lo = lo.inf(&(w.position - half));
+        hi = hi.sup(&(w.position + half));
+    }
+    let r_max = p.radius.iter().cloned().fold(0.0, f64::max);
+    let pad = (hi - lo).max().max(DOMAIN_PADDING * 2.0 * r_max);
+    (lo.add_scalar(-pad), hi.add_scalar(pad))
 }
 
 /// Refuses a time step above the smallest critical step of `state` under `table`, unless the
@@ -1343,9 +1553,23 @@ pub fn validate_state(st: &SimState) -> Result<(), SimError> {
             return bad(format!("load {k}: non-finite force or torque"));
         }
     }
+    if !st.gravity.iter().all(|c| c.is_finite()) {
+        return bad(format!("gravity {:?} m/s² must be finite", st.gravity.as_slice()));
+    }
     for w in &st.walls {
         if w.material as usize >= st.materials.len() {
             return bad(format!("wall '{}': material index {} out of range", w.name, w.material));
+        }
+        if !(w.position.iter().chain(w.velocity.iter()).all(|c| c.is_finite())) {
+            return bad(format!("wall '{}': non-finite position or velocity", w.name));
+        }
+        let shape_ok = match w.shape {
+            super::walls::WallShape::HalfSpace { normal } => normal.iter().all(|c| c.is_finite()) && normal.norm() > 0.0,
+            super::walls::WallShape::Cuboid { half_extents } => half_extents.iter().all(|c| c.is_finite() && *c > 0.0),
+            super::walls::WallShape::CylinderInside { radius } => radius.is_finite() && radius > 0.0,
+        };
+        if !shape_ok {
+            return bad(format!("wall '{}': shape {:?} needs a finite non-zero normal or positive finite sizes", w.name, w.shape));
         }
     }
     if let Some(c) = st.pairs.iter().find(|c| !(c.i < c.j && (c.j as usize) < n)) {

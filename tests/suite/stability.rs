@@ -70,3 +70,113 @@ fn nan_in_the_state_is_caught_and_named() {
     let err = sim.step().expect_err("NaN must stop the run");
     assert!(matches!(err, SimError::NonFinite { particle: 1, step: 11, .. }), "{err}");
 }
+
+#[test]
+fn energy_guard_checks_each_interval_not_the_whole_run() {
+    // issue #16: the guard compared the residual with 20 × all energy ever supplied, so a run
+    // that had dissipated much early on could later create energy unchecked. Book a past
+    // dissipation of 1e6 × the grain's energy (the residual does not change), then let the
+    // integration "create" 2 × ENERGY_GROWTH_FACTOR × the energy the window holds: far below
+    // 20 × the cumulative supply, far above any window tolerance.
+    let (st, _) = crate::common::resting_grain(0.0, 0.5);
+    let mut sim = Simulation::new(st, 1).unwrap();
+    sim.set_guard_window(100);
+    sim.run_steps(100).unwrap();
+    let e = sim.state.energy.mechanical();
+    let past = 1e6 * e;
+    sim.state.energy.initial += past;
+    sim.state.energy.damping += past;
+    // The window restarts at step 100 with the ledger above; the next step adds the energy.
+    sim.run_steps(1).unwrap();
+    let injected = 2.0 * shearlab::dem::sim::ENERGY_GROWTH_FACTOR * e;
+    let p = &mut sim.state.particles;
+    let v = (2.0 * injected / p.mass[1]).sqrt();
+    p.velocity[1].x += v;
+    let err = sim.run_steps(10).expect_err("energy created within one interval must stop the run");
+    match &err {
+        SimError::EnergyGrowth { energy, window_start, factor, .. } => {
+            assert_eq!(*window_start, 100, "{err}");
+            // The injected energy, give or take what one step of the oscillation adds (its
+            // energy is e ≪ injected).
+            assert!((energy - injected).abs() < 2.0 * e, "{energy:e} J created, {injected:e} J injected: {err}");
+            assert!(*factor < shearlab::dem::sim::ENERGY_GROWTH_FACTOR, "{err}");
+        }
+        other => panic!("unexpected error {other}"),
+    }
+    assert!(injected < 1e-3 * past, "the cumulative test would have let it pass");
+}
+
+#[test]
+fn energy_tolerance_follows_the_step_fraction() {
+    use shearlab::dem::sim::{ENERGY_GROWTH_FACTOR, ENERGY_TOLERANCE_FLOOR, energy_tolerance};
+    // 5c²/(1 − c²): c = 0.5 → 5/3; c = 0.1 → 0.0505; clamped at both ends.
+    assert!((energy_tolerance(Some(0.5)) - 5.0 / 3.0).abs() < 1e-12);
+    assert!((energy_tolerance(Some(0.1)) - 0.05 / 0.99).abs() < 1e-12);
+    assert_eq!(energy_tolerance(Some(0.001)), ENERGY_TOLERANCE_FLOOR);
+    assert_eq!(energy_tolerance(Some(0.99)), ENERGY_GROWTH_FACTOR);
+    assert_eq!(energy_tolerance(Some(1.5)), ENERGY_GROWTH_FACTOR);
+    assert_eq!(energy_tolerance(None), ENERGY_TOLERANCE_FLOOR);
+}
+
+#[test]
+fn a_nan_wall_velocity_is_caught_before_the_neighbour_grid() {
+    // issue #16: a NaN wall velocity ran to `completed` with NaN rows.
+    let (mut st, _) = resting_grain(0.5);
+    st.walls.push(shearlab::dem::Wall {
+        name: "floor".into(),
+        shape: shearlab::dem::WallShape::HalfSpace { normal: nalgebra::Vector3::z() },
+        position: nalgebra::Vector3::new(0.0, 0.0, -0.5),
+        velocity: nalgebra::Vector3::zeros(),
+        material: 0,
+        force: nalgebra::Vector3::zeros(),
+        displacement: nalgebra::Vector3::zeros(),
+    });
+    let mut sim = Simulation::new(st.clone(), 1).unwrap();
+    sim.run_steps(3).unwrap();
+    sim.state.walls[0].velocity.z = f64::NAN;
+    let err = sim.step().expect_err("a NaN wall velocity must stop the run");
+    assert!(matches!(&err, SimError::NonFiniteWall { wall, step: 4, quantity: "position", .. } if wall == "floor"), "{err}");
+    // And a state that starts with one is refused.
+    st.walls[0].velocity.x = f64::NAN;
+    let err = Simulation::new(st, 1).err().expect("refused").to_string();
+    assert!(err.contains("wall 'floor': non-finite position or velocity"), "{err}");
+}
+
+#[test]
+fn a_grain_leaving_the_domain_stops_the_run() {
+    let (st, _) = resting_grain(0.5);
+    let mut sim = Simulation::new(st, 1).unwrap();
+    let (lo, hi) = sim.domain();
+    // The box of the two grains is 2 × 4 × 2 radii; padded by its largest edge (4 r) or 10
+    // diameters (20 r), whichever is more.
+    let r = 0.01;
+    assert!((hi.x - lo.x - 42.0 * r).abs() < 1e-9 && (hi.z - lo.z - 44.0 * r).abs() < 1e-5, "{lo:?} {hi:?}");
+    sim.state.particles.velocity[1].x = 1e5;
+    let err = sim.run_steps(1000).expect_err("a grain at 100 km/s leaves");
+    match &err {
+        SimError::LeftDomain { particle, speed, position, .. } => {
+            assert_eq!(*particle, 1, "{err}");
+            assert!(*speed > 9e4 && position[0] > hi.x, "{err}");
+        }
+        other => panic!("unexpected error {other}"),
+    }
+    assert!(err.to_string().contains("time step too large"), "{err}");
+}
+
+#[test]
+fn an_overlap_beyond_the_bound_stops_the_run() {
+    // issue #16: two grains starting at 90 % overlap ran to completion and left at 1.9 km/s.
+    let (mut st, _) = resting_grain(0.5);
+    st.particles.position[1].z = 0.1 * 0.01;
+    let mut sim = Simulation::new(st, 1).unwrap();
+    let err = sim.step().expect_err("90 % overlap must stop the run");
+    match &err {
+        SimError::Overlap { particle: 0, partner, fraction, step: 1, .. } => {
+            assert_eq!(partner, "particle 1", "{err}");
+            // 1.9 at the start; the first step's push (k = 1e8 N/m on 11.7 g) has already
+            // halved it: still far beyond the bound.
+            assert!(*fraction > 2.0 * shearlab::dem::sim::MAX_OVERLAP_FRACTION, "δ/r {fraction}: {err}");
+        }
+        other => panic!("unexpected error {other}"),
+    }
+}
