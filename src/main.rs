@@ -43,9 +43,13 @@ enum Command {
     Run {
         /// Scene file (RON, version 1).
         scene: PathBuf,
-        /// Output directory (created; existing outputs of the same names are replaced).
+        /// Output directory (created). A folder holding another run's outputs is refused.
         #[arg(long, default_value = "out")]
         out: PathBuf,
+        /// Remove another run's outputs from the output directory first (only the files runs
+        /// write: summary, CSVs, states, charts, recordings, experiment files).
+        #[arg(long)]
+        force: bool,
         /// Worker threads for the force and integration loops (results do not depend on it).
         #[arg(long, default_value_t = 1, value_parser = thread_count)]
         threads: usize,
@@ -283,9 +287,10 @@ fn run(cli: Cli) -> Result<()> {
             })
             .map_err(anyhow::Error::msg)
         }
-        Command::Run { scene, out, threads, quiet, rrd, spawn, connect, record_every, contacts_every, color_by, save_states } => {
+        Command::Run { scene, out, force, threads, quiet, rrd, spawn, connect, record_every, contacts_every, color_by, save_states } => {
             use shearlab::app::recording::{RecordingOptions, Sink};
             let scene = shearlab::io::scene::Scene::load(&scene)?;
+            shearlab::io::run_files::claim_run_dir(&out, force).map_err(anyhow::Error::msg)?;
             let mut app = shearlab::app::runner::headless_app(&scene, &out, threads, !quiet)?;
             let sinks: Vec<Sink> =
                 [rrd.map(Sink::File), spawn.then_some(Sink::Spawn), connect.map(Sink::Connect)].into_iter().flatten().collect();

@@ -39,7 +39,8 @@ pub const GRAINS: &str = "world/grains";
 pub const WALLS: &str = "world/walls";
 /// Contact force network: one segment between centres per touching pair, radius ∝ f_n.
 pub const CONTACT_NETWORK: &str = "world/contacts";
-/// Energies, J: `plots/energy/{kinetic, elastic, friction, damping, dissipated, residual}`.
+/// Energies, J: `plots/energy/{kinetic, elastic, friction, damping, dissipated, fracture, residual}`
+/// (dissipated = friction + damping; fracture: the elastic energy of broken bonds).
 pub const ENERGY: &str = "plots/energy";
 /// Touching contacts: `plots/contacts/{pairs, walls}`.
 pub const CONTACTS: &str = "plots/contacts";
@@ -240,6 +241,7 @@ impl DemRecording {
             ("friction", "friction"),
             ("damping", "damping"),
             ("dissipated", "dissipated"),
+            ("fracture", "fracture"),
             ("balance residual", "residual"),
         ] {
             rec.log_static(format!("{ENERGY}/{path}"), &rerun::SeriesLines::new().with_names([name])).map_err(|e| err(&e))?;
@@ -288,6 +290,7 @@ impl DemRecording {
             ("friction", e.friction),
             ("damping", e.damping),
             ("dissipated", e.dissipated()),
+            ("fracture", e.fracture),
             ("residual", e.balance_residual()),
         ] {
             rec.log(format!("{ENERGY}/{path}"), &rerun::Scalars::single(v)).map_err(|e| err(&e))?;

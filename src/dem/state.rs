@@ -45,15 +45,23 @@ impl EnergyLedger {
         self.kinetic + self.elastic
     }
 
-    /// Total dissipated energy (friction and damping), J.
+    /// Energy dissipated by the laws, friction plus damping, J (fracture energy is not
+    /// dissipation: see [`EnergyLedger::lost`]).
     pub fn dissipated(&self) -> f64 {
-        self.friction + self.damping + self.fracture
+        self.friction + self.damping
     }
 
-    /// Energy-balance residual R (see [`ENERGY_GROWTH_FACTOR`]), J: the energy the
-    /// integration created (positive) or lost (negative) beyond the laws' own dissipation.
+    /// Energy that left the mechanical account: dissipated (friction, damping) plus the
+    /// elastic energy of broken bonds (fracture), J.
+    pub fn lost(&self) -> f64 {
+        self.dissipated() + self.fracture
+    }
+
+    /// Energy-balance residual R, J: the energy the integration created (positive) or lost
+    /// (negative) beyond the laws' own dissipation and fracture; the guard checks its growth
+    /// per window ([`crate::dem::sim::energy_tolerance`]).
     pub fn balance_residual(&self) -> f64 {
-        self.mechanical() - self.gravity_work + self.dissipated() - self.initial - self.external_work
+        self.mechanical() - self.gravity_work + self.lost() - self.initial - self.external_work
     }
 
     /// The energy the run was given, J: the scale the guard compares the residual with.
@@ -327,5 +335,20 @@ impl SimState {
             z[c.grain as usize] += 1.0;
         }
         z
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn dissipated_energy_is_friction_and_damping_and_fracture_is_its_own() {
+        // issue #16: `dissipated()` also counted the fracture energy of broken bonds.
+        let e = EnergyLedger { friction: 2.0, damping: 3.0, fracture: 7.0, kinetic: 1.0, initial: 13.0, ..Default::default() };
+        assert_eq!(e.dissipated(), 5.0);
+        assert_eq!(e.lost(), 12.0);
+        // 1 J kinetic + 12 J lost = the 13 J it started with: nothing created.
+        assert_eq!(e.balance_residual(), 0.0);
     }
 }

@@ -61,6 +61,102 @@ pub fn write_state(dir: &Path, st: &SimState) -> io::Result<PathBuf> {
     Ok(path)
 }
 
+/// Files a run writes into its folder under fixed names, besides those its `summary.json`
+/// lists and its saved states: the run's own streams, an experiment's files and its band
+/// analysis, the lab's edits.
+pub const RUN_FILES: [&str; 18] = [
+    "summary.json",
+    "timeseries.csv",
+    "trace.csv",
+    "contacts.csv",
+    "experiment.csv",
+    "experiment.json",
+    "grains.csv",
+    "bonds_broken.csv",
+    "edits.csv",
+    "stress_strain.png",
+    "volumetric_strain.png",
+    "broken_bonds.png",
+    "band.json",
+    "band_profile.csv",
+    "polarisation.csv",
+    "band_profile.png",
+    "polarisation.png",
+    "grains_rotation.png",
+];
+
+/// The outputs of an earlier run in `dir`: the files of [`RUN_FILES`] and those its summary
+/// lists (plain names only), their `.partial` and `.tmp` leftovers, recordings (`*.rrd`) and
+/// the saved states `states/state_<step>.json`. Other files are not a run's and are left
+/// out. Sorted.
+pub fn previous_run_outputs(dir: &Path) -> io::Result<Vec<PathBuf>> {
+    let mut names: Vec<String> = RUN_FILES.iter().map(|s| s.to_string()).collect();
+    if let Ok(text) = std::fs::read_to_string(dir.join("summary.json"))
+        && let Ok(summary) = serde_json::from_str::<RunSummary>(&text)
+    {
+        names.extend(summary.outputs.into_iter().filter(|o| !o.is_empty() && !o.contains(['/', '\\']) && o != "." && o != ".."));
+    }
+    let mut found = vec![];
+    let entries = match std::fs::read_dir(dir) {
+        Ok(e) => e,
+        Err(e) if e.kind() == io::ErrorKind::NotFound => return Ok(found),
+        Err(e) => return Err(e),
+    };
+    for entry in entries {
+        let entry = entry?;
+        let Ok(name) = entry.file_name().into_string() else { continue };
+        let base = name.strip_suffix(".partial").or_else(|| name.strip_suffix(".tmp")).unwrap_or(&name);
+        let base = base.strip_suffix(".partial").unwrap_or(base);
+        let ours = names.iter().any(|n| n == base) || (name.ends_with(".rrd") && entry.file_type()?.is_file());
+        if ours && entry.file_type()?.is_file() {
+            found.push(entry.path());
+        }
+    }
+    if let Ok(states) = std::fs::read_dir(dir.join("states")) {
+        for entry in states {
+            let entry = entry?;
+            if entry.file_name().to_str().and_then(|n| state_step(n.strip_suffix(".tmp").unwrap_or(n))).is_some()
+                && entry.file_type()?.is_file()
+            {
+                found.push(entry.path());
+            }
+        }
+    }
+    found.sort();
+    Ok(found)
+}
+
+/// Readies `dir` for a run: refuses a folder holding an earlier run's outputs
+/// ([`previous_run_outputs`]) unless `force`, and with `force` removes them first (and
+/// `states/` if that leaves it empty), so two runs' outputs are never mixed. Other files stay.
+pub fn claim_run_dir(dir: &Path, force: bool) -> Result<(), String> {
+    let shown = |e: io::Error| format!("{}: {e}", dir.display());
+    let found = previous_run_outputs(dir).map_err(shown)?;
+    if found.is_empty() {
+        return Ok(());
+    }
+    if !force {
+        let names: Vec<String> = found.iter().map(|p| p.strip_prefix(dir).unwrap_or(p).display().to_string()).collect();
+        let listed = if names.len() > 6 { format!("{}, … ({} files)", names[..6].join(", "), names.len()) } else { names.join(", ") };
+        let status = std::fs::read_to_string(dir.join("summary.json"))
+            .ok()
+            .and_then(|t| serde_json::from_str::<RunSummary>(&t).ok())
+            .map_or(String::new(), |s| format!(" of a {} run of {}", s.status, s.scene));
+        return Err(format!(
+            "{} holds another run's outputs{status}: {listed}. Give --force to remove them and run there, or choose another --out",
+            dir.display()
+        ));
+    }
+    for f in &found {
+        std::fs::remove_file(f).map_err(|e| format!("{}: {e}", f.display()))?;
+    }
+    let states = dir.join("states");
+    if std::fs::read_dir(&states).is_ok_and(|mut d| d.next().is_none()) {
+        std::fs::remove_dir(&states).map_err(|e| format!("{}: {e}", states.display()))?;
+    }
+    Ok(())
+}
+
 /// A CSV file streamed to `<path>.partial` and renamed onto `path` by [`CsvStream::finish`].
 /// The csv crate quotes a field (a header naming a wall `a,b`, say) where it must.
 pub struct CsvStream {
@@ -121,10 +217,13 @@ pub struct RunSummary {
     pub particle_steps_per_second: f64,
     /// J.
     pub final_kinetic_energy: f64,
-    /// Friction plus damping, J.
+    /// Friction plus damping, J (before issue #16 it also held the fracture energy).
     pub dissipated_energy: f64,
     pub friction_energy: f64,
     pub damping_energy: f64,
+    /// Elastic energy released by broken bonds, J.
+    #[serde(default)]
+    pub fracture_energy: f64,
     /// Energy the integration created (+) or lost (−) beyond the laws' dissipation, J.
     pub energy_balance_residual: f64,
     pub contacts: usize,
@@ -155,8 +254,10 @@ pub struct RunOutputs {
 }
 
 /// Columns of `timeseries.csv` before the walls' (s, energies in J); then `wall_<name>_f{x,y,z}`
-/// (N) for every wall at the start.
-pub const TIMESERIES_COLUMNS: [&str; 11] = [
+/// (N) for every wall at the start. `dissipated_energy` is friction plus damping;
+/// `fracture_energy`, the elastic energy of broken bonds, is its own column (issue #16: it was
+/// counted into `dissipated_energy`).
+pub const TIMESERIES_COLUMNS: [&str; 12] = [
     "t",
     "step",
     "kinetic_energy",
@@ -164,6 +265,7 @@ pub const TIMESERIES_COLUMNS: [&str; 11] = [
     "friction_energy",
     "damping_energy",
     "dissipated_energy",
+    "fracture_energy",
     "external_work",
     "energy_balance_residual",
     "contacts",
@@ -217,7 +319,9 @@ impl RunOutputs {
         let (c, wc) = st.contact_count();
         let mut row = vec![st.time.to_string(), st.step.to_string()];
         row.extend(
-            [e.kinetic, e.elastic, e.friction, e.damping, e.dissipated(), e.external_work, e.balance_residual()].iter().map(f64::to_string),
+            [e.kinetic, e.elastic, e.friction, e.damping, e.dissipated(), e.fracture, e.external_work, e.balance_residual()]
+                .iter()
+                .map(f64::to_string),
         );
         row.extend([c.to_string(), wc.to_string()]);
         // The columns are the walls at the start; a wall removed since (a container) writes 0.
@@ -337,6 +441,7 @@ impl RunOutputs {
             dissipated_energy: st.energy.dissipated(),
             friction_energy: st.energy.friction,
             damping_energy: st.energy.damping,
+            fracture_energy: st.energy.fracture,
             energy_balance_residual: st.energy.balance_residual(),
             contacts,
             wall_contacts,

@@ -259,3 +259,64 @@ fn a_damaged_saved_state_is_refused_when_read_back() {
     let pair = damage(&|v| v["pairs"][0]["j"] = serde_json::json!(1_000_000));
     assert!(pair.contains("pair contact") && pair.contains("1000000"), "{pair}");
 }
+
+fn shearlab(args: &[&str], out: &Path) -> std::process::Output {
+    std::process::Command::new(env!("CARGO_BIN_EXE_shearlab")).args(args).arg("--out").arg(out).current_dir(root()).output().unwrap()
+}
+
+#[test]
+fn a_folder_with_another_runs_outputs_is_refused_unless_forced() {
+    // issue #16: a second run into a used folder kept the first one's summary ("completed")
+    // next to its own partial files, and `homogenise` paired states of the two runs.
+    let dir = out_dir("used-folder");
+    let first = shearlab(&["run", "scenes/hertz_impact.ron", "--quiet"], &dir);
+    assert!(first.status.success(), "{}", String::from_utf8_lossy(&first.stderr));
+    // A saved state of that run, and a file of the user's.
+    std::fs::create_dir_all(dir.join("states")).unwrap();
+    std::fs::write(shearlab::io::run_files::state_file(&dir, 7), "{}").unwrap();
+    std::fs::write(dir.join("notes.txt"), "mine").unwrap();
+    let again = shearlab(&["run", "scenes/fig4_5_normal.ron", "--quiet"], &dir);
+    let stderr = String::from_utf8_lossy(&again.stderr);
+    assert!(!again.status.success(), "a used folder was run into");
+    for part in [
+        dir.display().to_string().as_str(),
+        "holds another run's outputs",
+        "completed run of scenes/hertz_impact.ron",
+        "summary.json",
+        "--force",
+    ] {
+        assert!(stderr.contains(part), "{stderr}\nlacks {part}");
+    }
+    // Nothing was touched.
+    let summary: RunSummary = serde_json::from_slice(&read(&dir, "summary.json")).unwrap();
+    assert!(summary.scene.ends_with("hertz_impact.ron"));
+    // --force removes the earlier run's files (its state included), keeps the user's, and the
+    // new run's outputs are all that is left of runs.
+    let forced = shearlab(&["run", "scenes/fig4_5_normal.ron", "--quiet", "--force"], &dir);
+    assert!(forced.status.success(), "{}", String::from_utf8_lossy(&forced.stderr));
+    let summary: RunSummary = serde_json::from_slice(&read(&dir, "summary.json")).unwrap();
+    assert!(summary.scene.ends_with("fig4_5_normal.ron") && summary.status == "completed");
+    assert_eq!(read(&dir, "notes.txt"), b"mine");
+    // hertz_impact's chart and the saved state are gone (fig4_5_normal writes neither).
+    assert!(!dir.join("states").exists() && !dir.join("force_time.png").exists());
+    let mut left: Vec<String> =
+        std::fs::read_dir(&dir).unwrap().map(|e| e.unwrap().file_name().into_string().unwrap()).filter(|n| n != "notes.txt").collect();
+    left.sort();
+    let mut expected: Vec<String> = summary.outputs.iter().cloned().chain(["summary.json".to_string()]).collect();
+    expected.sort();
+    assert_eq!(left, expected);
+}
+
+#[test]
+fn runs_that_overlap_too_far_stop_with_the_grain_and_a_hint() {
+    // issue #16: grains starting at 90 % overlap completed, leaving at 1.9 km/s; a grain shot
+    // into a rigid floor at 1e4 m/s went 2.4 radii through it and the run completed.
+    for (file, partner) in [("overlap_start.ron", "with particle 1"), ("floor_shot.ron", "with wall 'floor'")] {
+        let scene = Scene::load(&root().join("tests/fixtures").join(file)).unwrap();
+        let s = run_scene(&scene, &out_dir(file), 1, false).unwrap();
+        assert_eq!(s.status, "failed", "{file}");
+        let err = s.error.unwrap();
+        assert!(err.contains("overlap of particle 0") && err.contains(partner) && err.contains("beyond 0.25"), "{file}: {err}");
+        assert!(err.contains("time step") && err.contains("too large for the impact speed"), "{file}: {err}");
+    }
+}
