@@ -116,6 +116,43 @@ checked_f64!(
 /// A 3-vector written as `(x, y, z)`.
 pub type Vec3Spec = (f64, f64, f64);
 
+/// The most grains (particles, packed, specimen and membrane nodes) a scene may ask for. A grain
+/// costs ~2 kB in a run (its 13 state arrays ~0.3 kB, the workspace's copies ~0.2 kB, and ~8
+/// listed contacts of ~0.18 kB with their force slots), so 1e7 grains need ~20 GB: more than
+/// any machine we run on (a larger count aborted on allocation, issue #16). The largest
+/// shipped specimen has 8 160.
+pub const MAX_GRAINS: usize = 10_000_000;
+
+/// The largest length (coordinate, radius, box or specimen size, gap, spacing) a scene may
+/// give, m: 1 km. Grains are sand to boulders; above this the cubes in the laws and the
+/// packings (r³, side³, cells per edge³) leave the range where f64 sums stay exact to 1e-16
+/// of their terms, and 1e308 overflowed to infinity (a capacity overflow in the inflation's
+/// grid, a hang in the random packing, issue #16).
+pub const MAX_LENGTH: f64 = 1e3;
+
+/// The most time steps a run may take: duration / Δt. The longest shipped run (the full
+/// bonded biaxial test) takes ~2e6 steps; 1e10 steps of the smallest scene (two grains,
+/// ~1 µs a step) are ~3 h, of a specimen years. A Δt of 1e-300 s asked for 1e297 steps.
+pub const MAX_STEPS: f64 = 1e10;
+
+/// Solid fraction of a face-centred-cubic lattice of equal touching spheres, π/(3√2): a
+/// lattice packing cannot be denser without every neighbour pair overlapping.
+pub const FCC_SOLID_FRACTION: f64 = 0.740_480_489_693_061;
+
+/// Whether a wall name can stand in a CSV header (`wall_<name>_fx`) and a recording's entity
+/// path unquoted: no comma, quote, slash or control character, not empty.
+fn plain_name(name: &str) -> bool {
+    !name.is_empty() && !name.chars().any(|c| c.is_control() || matches!(c, ',' | '"' | '\'' | '/' | '\\'))
+}
+
+fn finite3(v: Vec3Spec) -> bool {
+    v.0.is_finite() && v.1.is_finite() && v.2.is_finite()
+}
+
+fn within3(v: Vec3Spec, bound: f64) -> bool {
+    finite3(v) && v.0.abs() <= bound && v.1.abs() <= bound && v.2.abs() <= bound
+}
+
 fn vec3(v: Vec3Spec, f: f64) -> Vector3<f64> {
     Vector3::new(v.0, v.1, v.2) * f
 }
@@ -687,6 +724,21 @@ pub struct Scene {
     pub file: SceneFile,
 }
 
+/// ron reads `10.5` where an integer belongs as the integer 10 followed by junk and says
+/// "Expected comma" at the `.`: if the text at (`line`, `col`) (1-based) continues a number
+/// with a fraction or an exponent, says so instead.
+fn not_a_whole_number(text: &str, line: usize, col: usize) -> Option<String> {
+    let l = text.lines().nth(line.checked_sub(1)?)?;
+    let at = l.char_indices().nth(col.checked_sub(1)?)?.0;
+    let (before, after) = l.split_at(at);
+    if !(after.starts_with(['.', 'e', 'E']) && before.ends_with(|c: char| c.is_ascii_digit())) {
+        return None;
+    }
+    let start = before.rfind(|c: char| !(c.is_ascii_digit() || c == '-' || c == '+')).map_or(0, |i| i + 1);
+    let end = after.find(|c: char| !(c.is_ascii_alphanumeric() || matches!(c, '.' | '-' | '+'))).map_or(l.len(), |i| at + i);
+    Some(format!("{}: a whole number is expected here (no decimal point or exponent)", &l[start..end]))
+}
+
 /// FNV-1a 64 of the scene text, hex: identifies the exact input in summaries.
 pub fn text_hash(text: &str) -> String {
     let mut h: u64 = 0xcbf2_9ce4_8422_2325;
@@ -721,10 +773,11 @@ impl Scene {
             Err(e) => {
                 let field = e.path().to_string();
                 let spanned = de.span_error(e.into_inner());
+                let (line, col) = (spanned.span.start.line, spanned.span.start.col);
                 return Err(err(
-                    Some((spanned.span.start.line, spanned.span.start.col)),
+                    Some((line, col)),
                     if field == "." || field == "?" { String::new() } else { field },
-                    spanned.code.to_string(),
+                    not_a_whole_number(&text, line, col).unwrap_or_else(|| spanned.code.to_string()),
                 ));
             }
         };
@@ -836,10 +889,34 @@ impl Scene {
                 ));
             }
         }
+        let lf = f.units.factor(Dim::Length);
+        let too_long = |v: f64| v * lf > MAX_LENGTH;
+        if !finite3(f.gravity) {
+            return Err(self.error_at("gravity", 0, "gravity".into(), format!("{:?}: must be finite", f.gravity)));
+        }
         let mut occurrence = 0;
         for (k, p) in f.particles.iter().enumerate() {
             self.material_index(&p.material, "material", occurrence, format!("particles[{k}].material"))?;
             occurrence += 1;
+            let at = |key: &str, message: String| self.error_after("particles", key, k, format!("particles[{k}].{key}"), message);
+            if !within3(p.position, MAX_LENGTH / lf) {
+                return Err(at("position", format!("{:?}: must be finite, within ±{MAX_LENGTH:e} m", p.position)));
+            }
+            if too_long(p.radius.0) {
+                return Err(at("radius", format!("{:e}: above the bound of {MAX_LENGTH:e} m", p.radius.0)));
+            }
+            for (key, v) in [
+                ("velocity", Some(p.velocity)),
+                ("angular_velocity", Some(p.angular_velocity)),
+                ("prescribed_velocity", p.prescribed_velocity),
+                ("prescribed_angular_velocity", p.prescribed_angular_velocity),
+            ] {
+                if let Some(v) = v
+                    && !finite3(v)
+                {
+                    return Err(self.error_at(key, 0, format!("particles[{k}].{key}"), format!("{v:?}: must be finite")));
+                }
+            }
             if p.fixed && (p.prescribed_velocity.is_some() || p.prescribed_angular_velocity.is_some()) {
                 return Err(self.error_at(
                     "fixed",
@@ -851,9 +928,64 @@ impl Scene {
         }
         for (k, p) in f.packings.iter().enumerate() {
             match p {
-                PackingSpec::Lattice { material, min, max, .. } => {
+                PackingSpec::Lattice { material, min, max, radius, radius_spread, solid_fraction, velocity_spread } => {
                     self.material_index(material, "material", occurrence, format!("packings[{k}].material"))?;
                     occurrence += 1;
+                    for (key, v) in [("min", *min), ("max", *max)] {
+                        if !within3(v, MAX_LENGTH / lf) {
+                            return Err(self.error_at(
+                                key,
+                                k,
+                                format!("packings[{k}].{key}"),
+                                format!("{v:?}: must be finite, within ±{MAX_LENGTH:e} m"),
+                            ));
+                        }
+                    }
+                    if too_long(radius.0) {
+                        return Err(self.error_at(
+                            "radius",
+                            0,
+                            format!("packings[{k}].radius"),
+                            format!("{:e}: above the bound of {MAX_LENGTH:e} m", radius.0),
+                        ));
+                    }
+                    if radius_spread.0 >= 1.0 {
+                        return Err(self.error_at(
+                            "radius_spread",
+                            0,
+                            format!("packings[{k}].radius_spread"),
+                            format!("{}: must lie in [0, 1) (radii r(1 ± spread) must stay positive)", radius_spread.0),
+                        ));
+                    }
+                    if solid_fraction.0 > FCC_SOLID_FRACTION {
+                        return Err(self.error_at(
+                            "solid_fraction",
+                            0,
+                            format!("packings[{k}].solid_fraction"),
+                            format!(
+                                "{}: a lattice of equal spheres is full at π/(3√2) ≈ 0.7405; denser, every neighbour pair overlaps",
+                                solid_fraction.0
+                            ),
+                        ));
+                    }
+                    let spec = LatticePacking {
+                        min: vec3(*min, 1.0),
+                        max: vec3(*max, 1.0),
+                        radius: radius.0,
+                        radius_spread: radius_spread.0,
+                        solid_fraction: solid_fraction.0,
+                        velocity_spread: velocity_spread.0,
+                    };
+                    let a = spec.lattice_constant();
+                    let sites: f64 = 4.0 * (spec.max - spec.min).iter().map(|e| (e / a).ceil().max(0.0) + 1.0).product::<f64>();
+                    if sites > MAX_GRAINS as f64 {
+                        return Err(self.error_at(
+                            "radius",
+                            0,
+                            format!("packings[{k}]"),
+                            format!("the lattice would hold ~{sites:.3e} grains, above the bound of {MAX_GRAINS}"),
+                        ));
+                    }
                     if !(max.0 > min.0 && max.1 > min.1 && max.2 > min.2) {
                         return Err(self.error_at(
                             "max",
@@ -863,7 +995,31 @@ impl Scene {
                         ));
                     }
                 }
-                PackingSpec::RandomDense { material, box_walls, solid_fraction, count, .. } => {
+                PackingSpec::RandomDense { material, box_walls, solid_fraction, count, radius, radius_spread } => {
+                    if *count > MAX_GRAINS {
+                        return Err(self.error_at(
+                            "count",
+                            0,
+                            format!("packings[{k}].count"),
+                            format!("{count}: above the bound of {MAX_GRAINS} grains (~2 kB each in a run)"),
+                        ));
+                    }
+                    if too_long(radius.0) {
+                        return Err(self.error_at(
+                            "radius",
+                            0,
+                            format!("packings[{k}].radius"),
+                            format!("{:e}: above the bound of {MAX_LENGTH:e} m", radius.0),
+                        ));
+                    }
+                    if radius_spread.0 >= 1.0 {
+                        return Err(self.error_at(
+                            "radius_spread",
+                            0,
+                            format!("packings[{k}].radius_spread"),
+                            format!("{}: must lie in [0, 1) (radii r(1 ± spread) must stay positive)", radius_spread.0),
+                        ));
+                    }
                     self.material_index(material, "material", occurrence, format!("packings[{k}].material"))?;
                     occurrence += 1;
                     if let Some(w) = box_walls {
@@ -886,10 +1042,46 @@ impl Scene {
         for (k, w) in f.walls.iter().enumerate() {
             self.material_index(&w.material, "material", occurrence, format!("walls[{k}].material"))?;
             occurrence += 1;
-            if let WallShapeSpec::HalfSpace { normal } = w.shape
-                && vec3(normal, 1.0).norm() == 0.0
-            {
-                return Err(self.error_at("normal", k, format!("walls[{k}].shape.normal"), "must not be zero".into()));
+            let at = |key: &str, field: &str, message: String| self.error_after("walls", key, k, format!("walls[{k}].{field}"), message);
+            if !plain_name(&w.name) {
+                return Err(at(
+                    "name",
+                    "name",
+                    format!(
+                        "{:?}: a wall name must be non-empty, without commas, quotes, slashes or control characters (it names CSV columns)",
+                        w.name
+                    ),
+                ));
+            }
+            if let Some(first) = f.walls[..k].iter().position(|o| o.name == w.name) {
+                return Err(at("name", "name", format!("\"{}\" is already the name of walls[{first}]", w.name)));
+            }
+            match w.shape {
+                WallShapeSpec::HalfSpace { normal } => {
+                    if !finite3(normal) || vec3(normal, 1.0).norm() == 0.0 {
+                        return Err(self.error_at(
+                            "normal",
+                            k,
+                            format!("walls[{k}].shape.normal"),
+                            format!("{normal:?}: must be finite and not zero"),
+                        ));
+                    }
+                }
+                WallShapeSpec::Cuboid { half_extents: h } => {
+                    if !(within3(h, MAX_LENGTH / lf) && h.0 > 0.0 && h.1 > 0.0 && h.2 > 0.0) {
+                        return Err(at(
+                            "half_extents",
+                            "shape.half_extents",
+                            format!("{h:?}: must be positive and finite, at most {MAX_LENGTH:e} m"),
+                        ));
+                    }
+                }
+            }
+            if !within3(w.position, MAX_LENGTH / lf) {
+                return Err(at("position", "position", format!("{:?}: must be finite, within ±{MAX_LENGTH:e} m", w.position)));
+            }
+            if !finite3(w.velocity) {
+                return Err(at("velocity", "velocity", format!("{:?}: must be finite", w.velocity)));
             }
         }
         let n = f.particles.len();
@@ -1016,7 +1208,7 @@ impl Scene {
                     format!("{bad}: only {} contact traces", f.contact_traces.len()),
                 ));
             }
-            if !c.file.ends_with(".png") || c.file.contains('/') {
+            if !c.file.ends_with(".png") || c.file.len() <= 4 || c.file.contains(['/', '\\']) || c.file.chars().any(char::is_control) {
                 return Err(self.error_at(
                     "file",
                     k,
@@ -1055,6 +1247,51 @@ impl Scene {
             if sp.count == 0 {
                 return Err(self.error_at("count", 0, "specimen.count".into(), "0: a specimen needs grains".into()));
             }
+            if sp.count > MAX_GRAINS {
+                return Err(self.error_at(
+                    "count",
+                    0,
+                    "specimen.count".into(),
+                    format!("{}: above the bound of {MAX_GRAINS} grains (~2 kB each in a run)", sp.count),
+                ));
+            }
+            let sides: Vec<(&str, f64)> = match sp.shape {
+                SpecimenShape::PlaneStrain { width, height, depth } => vec![("width", width.0), ("height", height.0), ("depth", depth.0)],
+                SpecimenShape::Cylinder { diameter, height } => vec![("diameter", diameter.0), ("height", height.0)],
+            };
+            for (key, v) in &sides {
+                if too_long(*v) {
+                    return Err(self.error_at(
+                        key,
+                        0,
+                        format!("specimen.shape.{key}"),
+                        format!("{v:e}: above the bound of {MAX_LENGTH:e} m"),
+                    ));
+                }
+            }
+            if let (Some(m), SpecimenShape::PlaneStrain { height, depth, .. }) = (&sp.membrane, sp.shape) {
+                for (key, v) in [("radius", m.radius.0), ("spacing", m.spacing.0)] {
+                    if too_long(v) {
+                        return Err(self.error_at(
+                            key,
+                            0,
+                            format!("specimen.membrane.{key}"),
+                            format!("{v:e}: above the bound of {MAX_LENGTH:e} m"),
+                        ));
+                    }
+                }
+                // As `add_membranes` lays them: two sheets of rows × cols nodes.
+                let count = |side: f64| ((side - 2.0 * m.radius.0) / m.spacing.0).ceil().max(0.0) + 1.0;
+                let nodes = 2.0 * count(height.0) * count(depth.0);
+                if nodes + sp.count as f64 > MAX_GRAINS as f64 {
+                    return Err(self.error_at(
+                        "spacing",
+                        0,
+                        "specimen.membrane.spacing".into(),
+                        format!("{:e}: the membranes would have ~{nodes:.3e} nodes, above the bound of {MAX_GRAINS} grains", m.spacing.0),
+                    ));
+                }
+            }
             if let Some(m) = &sp.membrane {
                 self.material_index(&m.material, "material", occurrence + 1, "specimen.membrane.material".into())?;
                 if matches!(sp.shape, SpecimenShape::Cylinder { .. }) {
@@ -1070,6 +1307,21 @@ impl Scene {
         }
         if !f.stages.is_empty() && f.specimen.is_none() {
             return Err(self.error_at("stages", 0, "stages".into(), "stages drive a specimen: give `specimen`".into()));
+        }
+        if let Some(sp) = &f.specimen {
+            let d_max = self.grading(sp)?.d_max();
+            for (k, st) in f.stages.iter().enumerate() {
+                if let StageSpec::Bond { gap, .. } = st
+                    && gap.0 * lf > d_max
+                {
+                    return Err(self.error_at(
+                        "gap",
+                        0,
+                        format!("stages[{k}].gap"),
+                        format!("{:e}: wider than the largest grain ({d_max:e} m): a binder bridges neighbours, and a wider gap bonds every pair in reach (n² bonds)", gap.0),
+                    ));
+                }
+            }
         }
         for (k, st) in f.stages.iter().enumerate() {
             if let StageSpec::Load { strain_rate, .. } = st
@@ -1389,6 +1641,17 @@ impl Scene {
                 0,
                 "output_interval".into(),
                 format!("{interval:e} s is below the time step {:e} s: at most one row per step", st.dt),
+            ));
+        }
+        // A bound on the steps (issue #16: `dt: 1e-300` or `duration: 1e308` were accepted and
+        // `check` printed "inf steps").
+        let steps = self.duration() / st.dt;
+        if !(steps <= MAX_STEPS) {
+            return Err(self.error_at(
+                "duration",
+                0,
+                "duration".into(),
+                format!("{:e} s at a time step of {:e} s is {steps:e} steps, above the bound of {MAX_STEPS:e}", self.duration(), st.dt),
             ));
         }
         let sim = Simulation::new(st, threads).map_err(|e| {

@@ -52,11 +52,11 @@ pub fn saved_steps(dir: &Path) -> Result<Vec<u64>, StudyError> {
     let states = dir.join("states");
     let entries = std::fs::read_dir(&states).map_err(|_| StudyError::NoStates { dir: dir.display().to_string() })?;
     let mut steps: Vec<u64> = entries
-        .filter_map(|e| e.ok())
-        .filter_map(|e| {
-            let name = e.file_name().into_string().ok()?;
-            state_step(&name)
-        })
+        .map(|e| e.map(|e| e.file_name().into_string().ok().and_then(|name| state_step(&name))))
+        .collect::<Result<Vec<_>, _>>()
+        .map_err(|e| StudyError::Parse { path: states.display().to_string(), reason: format!("cannot list the saved states: {e}") })?
+        .into_iter()
+        .flatten()
         .collect();
     steps.sort_unstable();
     if steps.is_empty() {
