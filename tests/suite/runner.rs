@@ -316,7 +316,7 @@ fn runs_that_overlap_too_far_stop_with_the_grain_and_a_hint() {
         let s = run_scene(&scene, &out_dir(file), 1, false).unwrap();
         assert_eq!(s.status, "failed", "{file}");
         let err = s.error.unwrap();
-        assert!(err.contains("overlap of particle 0") && err.contains(partner) && err.contains("beyond 0.5"), "{file}: {err}");
+        assert!(err.contains("overlap of particle 0") && err.contains(partner) && err.contains("beyond 1"), "{file}: {err}");
         assert!(err.contains("time step") && err.contains("too large for the impact speed"), "{file}: {err}");
     }
 }

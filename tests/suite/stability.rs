@@ -109,10 +109,10 @@ fn energy_guard_checks_each_interval_not_the_whole_run() {
 #[test]
 fn energy_tolerance_follows_the_step_fraction() {
     use shearlab::dem::sim::{ENERGY_GROWTH_FACTOR, ENERGY_TOLERANCE_FLOOR, energy_tolerance};
-    // 5c²/(1 − c²): c = 0.5 → 5/3; c = 0.1 → 0.0505; clamped at both ends.
-    assert!((energy_tolerance(Some(0.5)) - 5.0 / 3.0).abs() < 1e-12);
-    assert!((energy_tolerance(Some(0.1)) - 0.05 / 0.99).abs() < 1e-12);
-    assert_eq!(energy_tolerance(Some(0.001)), ENERGY_TOLERANCE_FLOOR);
+    // 5c²/(1 − c²) + 2c: c = 0.5 → 5/3 + 1; c = 0.1 → 0.0505 + 0.2; clamped at both ends.
+    assert!((energy_tolerance(Some(0.5)) - (5.0 / 3.0 + 1.0)).abs() < 1e-12);
+    assert!((energy_tolerance(Some(0.1)) - (0.05 / 0.99 + 0.2)).abs() < 1e-12);
+    assert_eq!(energy_tolerance(Some(0.0001)), ENERGY_TOLERANCE_FLOOR);
     assert_eq!(energy_tolerance(Some(0.99)), ENERGY_GROWTH_FACTOR);
     assert_eq!(energy_tolerance(Some(1.5)), ENERGY_GROWTH_FACTOR);
     assert_eq!(energy_tolerance(None), ENERGY_TOLERANCE_FLOOR);
@@ -145,13 +145,16 @@ fn a_nan_wall_velocity_is_caught_before_the_neighbour_grid() {
 #[test]
 fn a_grain_leaving_the_domain_stops_the_run() {
     let (st, _) = resting_grain(0.5);
-    let mut sim = Simulation::new(st, 1).unwrap();
-    let (lo, hi) = sim.domain();
-    // The box of the two grains is 2 × 4 × 2 radii; padded by its largest edge (4 r) or 10
-    // diameters (20 r), whichever is more.
+    let (lo, hi) = Simulation::new(st, 1).unwrap().domain();
+    // The box of the two grains is 2 × 2 × 4 radii; padded by 100 × its largest edge (400 r)
+    // on every side.
     let r = 0.01;
-    assert!((hi.x - lo.x - 42.0 * r).abs() < 1e-9 && (hi.z - lo.z - 44.0 * r).abs() < 1e-5, "{lo:?} {hi:?}");
-    sim.state.particles.velocity[1].x = 1e5;
+    // (δ_eq = 1.2e-7 m shortens the edge, by 100 δ_eq in the padding: within 1e-4 m.)
+    assert!((hi.x - lo.x - 802.0 * r).abs() < 1e-4 && (hi.z - lo.z - 804.0 * r).abs() < 1e-4, "{lo:?} {hi:?}");
+    // Shot off at the start (its energy is the run's own): 1.08 m a step, out after four.
+    let (mut st, _) = resting_grain(0.5);
+    st.particles.velocity[1].x = 1e5;
+    let mut sim = Simulation::new(st, 1).unwrap();
     let err = sim.run_steps(1000).expect_err("a grain at 100 km/s leaves");
     match &err {
         SimError::LeftDomain { particle, speed, position, .. } => {
@@ -168,14 +171,14 @@ fn an_overlap_beyond_the_bound_stops_the_run() {
     // issue #16: two grains starting at 90 % overlap ran to completion and left at 1.9 km/s.
     let (mut st, _) = resting_grain(0.5);
     st.particles.position[1].z = 0.1 * 0.01;
+    // A step small enough that the first push leaves the overlap where it started.
+    st.dt *= 1e-3;
     let mut sim = Simulation::new(st, 1).unwrap();
     let err = sim.step().expect_err("90 % overlap must stop the run");
     match &err {
         SimError::Overlap { particle: 0, partner, fraction, step: 1, .. } => {
             assert_eq!(partner, "particle 1", "{err}");
-            // 1.9 at the start; the first step's push (k = 1e8 N/m on 11.7 g) has already
-            // halved it (0.95): still beyond the bound.
-            assert!(*fraction > 0.9 && *fraction > shearlab::dem::sim::MAX_OVERLAP_FRACTION, "δ/r {fraction}: {err}");
+            assert!((fraction - 1.9).abs() < 0.01 && *fraction > shearlab::dem::sim::MAX_OVERLAP_FRACTION, "δ/r {fraction}: {err}");
         }
         other => panic!("unexpected error {other}"),
     }
