@@ -105,6 +105,35 @@ pub fn energy_tolerance(c: Option<f64>) -> f64 {
     }
 }
 
+/// The share of a window's energy that the Mindlin tangential law leaves unbooked, added to
+/// [`energy_tolerance`]: the ledger holds the tangential spring's energy as ½ K_t |u_t|² with
+/// K_t = 8G*√(R*δ), which changes with δ at fixed u_t without any work done (the README's
+/// "~2 % unbooked" of an impact; a constant K_t books exactly). The change is at most the
+/// spring's largest energy, (μ_s f_n)²/(2 K_t) at the Coulomb limit; against the Hertz energy
+/// (2/5) f_n δ of the same contact, which is at most what the window was given, that is
+/// (5/4) μ_s² f_n/(K_t δ) = (5/24) μ_s² E*/G*. The largest over the pairs present (grains and
+/// walls) with Hertz and Mindlin laws; 0 without them. Chung & Ooi's test 6 (nylon, μ = 0.4,
+/// ν = 0.4: E*/G* = 2(2 − ν)/(1 − ν) = 5.33) gives 0.18 and created 2.6 % of its window.
+pub fn mindlin_unbooked_share(state: &SimState, table: &PairTable) -> f64 {
+    let mut present: Vec<u16> = state.particles.material.clone();
+    present.extend(state.walls.iter().map(|w| w.material));
+    present.sort_unstable();
+    present.dedup();
+    let mut share = 0.0f64;
+    for (k, &a) in present.iter().enumerate() {
+        for &b in &present[k..] {
+            if let Some(pp) = table.try_get(a, b)
+                && let (super::material::PairNormal::Hertz { e_star, .. }, super::material::PairTangential::Mindlin { g_star }) =
+                    (pp.normal, pp.tangential)
+                && g_star > 0.0
+            {
+                share = share.max(5.0 / 24.0 * pp.static_friction * pp.static_friction * e_star / g_star);
+            }
+        }
+    }
+    share
+}
+
 /// The largest overlap δ a contact may reach, as a fraction of the smaller radius of the pair
 /// (of the grain's radius against a wall). Hertz's law (MODEL.md §3, (4.12)) assumes a
 /// contact radius a = √(R* δ) small against R*, i.e. δ/r of order 1e-2 (where elastic quartz
@@ -711,7 +740,9 @@ impl Simulation {
         };
         let colliders = WallColliders::new(&state.walls);
         let domain = domain_of(&state);
-        let energy_tolerance = energy_tolerance(critical_time_step(&state, &table).smallest().map(|c| state.dt / c.dt));
+        let energy_tolerance = (energy_tolerance(critical_time_step(&state, &table).smallest().map(|c| state.dt / c.dt))
+            + mindlin_unbooked_share(&state, &table))
+        .min(ENERGY_GROWTH_FACTOR);
         let mut sim = Simulation {
             state,
             ws: Workspace {
