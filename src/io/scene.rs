@@ -952,6 +952,26 @@ impl Scene {
                 ));
             }
         }
+        // A packing's grain size: the radius within the length bound, the spread below 1.
+        let grain_size = |k: usize, radius: f64, spread: f64| -> Result<(), SceneError> {
+            if too_long(radius) {
+                return Err(self.error_at(
+                    "radius",
+                    0,
+                    format!("packings[{k}].radius"),
+                    format!("{radius:e}: above the bound of {MAX_LENGTH:e} m"),
+                ));
+            }
+            if spread >= 1.0 {
+                return Err(self.error_at(
+                    "radius_spread",
+                    0,
+                    format!("packings[{k}].radius_spread"),
+                    format!("{spread}: must lie in [0, 1) (radii r(1 ± spread) must stay positive)"),
+                ));
+            }
+            Ok(())
+        };
         for (k, p) in f.packings.iter().enumerate() {
             match p {
                 PackingSpec::Lattice { material, min, max, radius, radius_spread, solid_fraction, velocity_spread } => {
@@ -967,22 +987,7 @@ impl Scene {
                             ));
                         }
                     }
-                    if too_long(radius.0) {
-                        return Err(self.error_at(
-                            "radius",
-                            0,
-                            format!("packings[{k}].radius"),
-                            format!("{:e}: above the bound of {MAX_LENGTH:e} m", radius.0),
-                        ));
-                    }
-                    if radius_spread.0 >= 1.0 {
-                        return Err(self.error_at(
-                            "radius_spread",
-                            0,
-                            format!("packings[{k}].radius_spread"),
-                            format!("{}: must lie in [0, 1) (radii r(1 ± spread) must stay positive)", radius_spread.0),
-                        ));
-                    }
+                    grain_size(k, radius.0, radius_spread.0)?;
                     if solid_fraction.0 > FCC_SOLID_FRACTION {
                         return Err(self.error_at(
                             "solid_fraction",
@@ -1030,22 +1035,7 @@ impl Scene {
                             format!("{count}: above the bound of {MAX_GRAINS} grains (~2 kB each in a run)"),
                         ));
                     }
-                    if too_long(radius.0) {
-                        return Err(self.error_at(
-                            "radius",
-                            0,
-                            format!("packings[{k}].radius"),
-                            format!("{:e}: above the bound of {MAX_LENGTH:e} m", radius.0),
-                        ));
-                    }
-                    if radius_spread.0 >= 1.0 {
-                        return Err(self.error_at(
-                            "radius_spread",
-                            0,
-                            format!("packings[{k}].radius_spread"),
-                            format!("{}: must lie in [0, 1) (radii r(1 ± spread) must stay positive)", radius_spread.0),
-                        ));
-                    }
+                    grain_size(k, radius.0, radius_spread.0)?;
                     self.material_index(material, "material", occurrence, format!("packings[{k}].material"))?;
                     occurrence += 1;
                     if let Some(w) = box_walls {
