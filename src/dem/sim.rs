@@ -38,7 +38,7 @@ use super::material::{Material, MaterialError, PairTable};
 use super::neighbor::CellGrid;
 use super::particles::{Motion, Particles};
 use super::state::{DashpotScheme, EnergyLedger, LeverArm, SimState, WallRadius};
-use super::timestep::{CriticalStep, StepLimit, critical_time_step};
+use super::timestep::{CriticalStep, StepLimit, critical_time_step, critical_time_step_under};
 use super::walls::{Wall, WallColliders};
 
 /// Contacts per task in the force loop, and per partial sum of the energy reductions.
@@ -105,6 +105,15 @@ pub fn energy_tolerance(c: Option<f64>) -> f64 {
     }
 }
 
+/// The material indices of the grains and walls of `state`, sorted, each once.
+fn materials_present(state: &SimState) -> Vec<u16> {
+    let mut m = state.particles.material.clone();
+    m.extend(state.walls.iter().map(|w| w.material));
+    m.sort_unstable();
+    m.dedup();
+    m
+}
+
 /// The share of a window's energy that the Mindlin tangential law leaves unbooked, added to
 /// [`energy_tolerance`]: the ledger holds the tangential spring's energy as ½ K_t |u_t|² with
 /// K_t = 8G*√(R*δ), which changes with δ at fixed u_t without any work done (the README's
@@ -115,10 +124,7 @@ pub fn energy_tolerance(c: Option<f64>) -> f64 {
 /// walls) with Hertz and Mindlin laws; 0 without them. Chung & Ooi's test 6 (nylon, μ = 0.4,
 /// ν = 0.4: E*/G* = 2(2 − ν)/(1 − ν) = 5.33) gives 0.18 and created 2.6 % of its window.
 pub fn mindlin_unbooked_share(state: &SimState, table: &PairTable) -> f64 {
-    let mut present: Vec<u16> = state.particles.material.clone();
-    present.extend(state.walls.iter().map(|w| w.material));
-    present.sort_unstable();
-    present.dedup();
+    let present = materials_present(state);
     let mut share = 0.0f64;
     for (k, &a) in present.iter().enumerate() {
         for &b in &present[k..] {
@@ -847,13 +853,7 @@ impl Simulation {
     pub fn system_choices(&self, threads: usize) -> Vec<SystemChoice> {
         let st = &self.state;
         let mut out = vec![];
-        let present: Vec<u16> = {
-            let mut m = st.particles.material.clone();
-            m.extend(st.walls.iter().map(|w| w.material));
-            m.sort_unstable();
-            m.dedup();
-            m
-        };
+        let present = materials_present(st);
         let mut rolling = vec![];
         for (k, &a) in present.iter().enumerate() {
             for &b in &present[k..] {
@@ -885,11 +885,7 @@ impl Simulation {
             SystemChoice::on("membranes", format!("{} membranes, {nodes} nodes", st.membranes.len()))
         });
         // What the explicit dashpots cost in step: the damped against the undamped limit.
-        let under = |scheme: DashpotScheme| {
-            let mut s = st.clone();
-            s.normal_dashpot = scheme;
-            critical_time_step(&s, &self.ws.table).smallest()
-        };
+        let under = |scheme| critical_time_step_under(st, &self.ws.table, scheme).smallest();
         let (damped, undamped) = (under(DashpotScheme::Explicit), under(DashpotScheme::Implicit));
         let ratio = match (&damped, &undamped) {
             (Some(d), Some(u)) if u.dt > 0.0 => d.dt / u.dt,

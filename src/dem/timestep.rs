@@ -63,6 +63,12 @@ pub fn rayleigh_step(radius: f64, density: f64, shear_modulus: f64, poisson: f64
 
 /// Critical steps of `state` with mixed laws `table`.
 pub fn critical_time_step(state: &SimState, table: &PairTable) -> CriticalStep {
+    critical_time_step_under(state, table, state.normal_dashpot)
+}
+
+/// Critical steps of `state` as if its normal dashpots were solved by `scheme` (what the
+/// other scheme would allow, for the run's systems report).
+pub fn critical_time_step_under(state: &SimState, table: &PairTable, scheme: DashpotScheme) -> CriticalStep {
     let p = &state.particles;
     let mut out = CriticalStep::default();
     // Lightest grain that can move, per material: it has the highest frequencies.
@@ -124,13 +130,13 @@ pub fn critical_time_step(state: &SimState, table: &PairTable) -> CriticalStep {
                 }
             };
             // Implicit dashpots take nothing from the explicit step: only the spring limits it.
-            let d = if state.normal_dashpot == DashpotScheme::Implicit { 0.0 } else { d };
+            let d = if scheme == DashpotScheme::Implicit { 0.0 } else { d };
             if k > 0.0 {
                 let omega = (k / m_star).sqrt();
                 let zeta = d / (2.0 * (m_star * k).sqrt());
                 out.springs.push(StepLimit {
                     dt: damped_limit(omega, zeta),
-                    mode: if state.normal_dashpot == DashpotScheme::Implicit {
+                    mode: if scheme == DashpotScheme::Implicit {
                         format!("normal spring {what} ({}, implicit dashpot)", mat.name)
                     } else {
                         format!("normal spring {what} ({}, ζ = {zeta:.3})", mat.name)
