@@ -78,6 +78,24 @@ enum Command {
         /// `shearlab homogenise` and later resumes.
         #[arg(long)]
         save_states: Option<u64>,
+        /// Write DIR/checkpoint.json at the first output row after every T simulated seconds
+        /// (`0.01`) or N steps (`20000steps`), for `shearlab resume DIR`. Ctrl-C, SIGTERM and
+        /// SIGHUP always write one and end the run with its outputs so far.
+        #[arg(long)]
+        checkpoint_every: Option<shearlab::io::checkpoint::CheckpointEvery>,
+    },
+    /// Continue a run from its checkpoint (DIR/checkpoint.json, written by `run
+    /// --checkpoint-every` or when a run was interrupted), appending to its outputs: the
+    /// result is the uninterrupted run's, byte for byte (wall times aside).
+    Resume {
+        /// The run's output directory.
+        run_dir: PathBuf,
+        /// Worker threads (default: the run's; results do not depend on it).
+        #[arg(long, value_parser = thread_count)]
+        threads: Option<usize>,
+        /// No progress bar.
+        #[arg(long)]
+        quiet: bool,
     },
     /// REV field of saved states: one REV per grain with every norm of HOMOGENISATION.md §6,
     /// written to RUN_DIR/homogenise_step<N>_dr<DR>.csv (and, with --png, slice maps per norm).
@@ -287,11 +305,27 @@ fn run(cli: Cli) -> Result<()> {
             })
             .map_err(anyhow::Error::msg)
         }
-        Command::Run { scene, out, force, threads, quiet, rrd, spawn, connect, record_every, contacts_every, color_by, save_states } => {
+        Command::Run {
+            scene,
+            out,
+            force,
+            threads,
+            quiet,
+            rrd,
+            spawn,
+            connect,
+            record_every,
+            contacts_every,
+            color_by,
+            save_states,
+            checkpoint_every,
+        } => {
             use shearlab::app::recording::{RecordingOptions, Sink};
             let scene = shearlab::io::scene::Scene::load(&scene)?;
             shearlab::io::run_files::claim_run_dir(&out, force).map_err(anyhow::Error::msg)?;
             let mut app = shearlab::app::runner::headless_app(&scene, &out, threads, !quiet)?;
+            shearlab::app::runner::checkpoint_every(&mut app, checkpoint_every);
+            interruptible(&mut app)?;
             let sinks: Vec<Sink> =
                 [rrd.map(Sink::File), spawn.then_some(Sink::Spawn), connect.map(Sink::Connect)].into_iter().flatten().collect();
             if sinks.len() > 1 {
@@ -307,12 +341,17 @@ fn run(cli: Cli) -> Result<()> {
             if let Some(every) = save_states {
                 shearlab::app::runner::save_states(&mut app, &out, every);
             }
-            let summary = shearlab::app::runner::run_to_end(app, &out)?;
-            println!("{}", serde_json::to_string_pretty(&summary)?);
-            if let Some(e) = &summary.error {
-                anyhow::bail!("the run stopped at step {}: {e} (outputs so far are in {})", summary.steps, out.display());
+            finish_run(app, &out)
+        }
+        Command::Resume { run_dir, threads, quiet } => {
+            let (mut app, resumed) = shearlab::app::runner::resume_app(&run_dir, threads, !quiet)?;
+            eprintln!("resuming {} at step {} ({})", run_dir.display(), resumed.step, resumed.scene.path.display());
+            if let Some(cp) = &resumed.recording {
+                let file = shearlab::app::recording::attach_resumed(&mut app, &resumed.scene, cp, resumed.step)?;
+                eprintln!("recording continues in {} (same recording id as {})", file.display(), cp.file.display());
             }
-            Ok(())
+            interruptible(&mut app)?;
+            finish_run(app, &run_dir)
         }
         Command::Homogenise { run_dir, step, reference, dr, png, quantity, plane, band } => {
             let (report, fields) = study::run_field(&run_dir, &step, dr, reference)?;
@@ -463,6 +502,23 @@ fn run(cli: Cli) -> Result<()> {
             Ok(())
         }
     }
+}
+
+/// Lets SIGINT, SIGTERM and SIGHUP stop the run with a checkpoint ([`shearlab::app::runner::install_interrupt_handler`]).
+fn interruptible(app: &mut bevy::app::App) -> Result<()> {
+    let flag = shearlab::app::runner::install_interrupt_handler().map_err(anyhow::Error::msg)?;
+    app.world_mut().resource_mut::<shearlab::app::runner::DemControl>().interrupt = Some(flag);
+    Ok(())
+}
+
+/// Runs `app` to its end, prints the summary and fails if the run stopped early.
+fn finish_run(app: bevy::app::App, out: &std::path::Path) -> Result<()> {
+    let summary = shearlab::app::runner::run_to_end(app, out)?;
+    println!("{}", serde_json::to_string_pretty(&summary)?);
+    if let Some(e) = &summary.error {
+        anyhow::bail!("the run stopped at step {}: {e} (outputs so far are in {})", summary.steps, out.display());
+    }
+    Ok(())
 }
 
 fn print_report(report: &StudyReport) {

@@ -18,7 +18,8 @@ use rerun::log::{Chunk, LogMsg};
 use rerun::{AsComponents, RecordingStream};
 use serde::Serialize;
 
-use crate::app::runner::{DemClock, DemExperiment, DemSimulation, DemStatus, DemSystems, write_outputs};
+use crate::app::runner::{DemClock, DemExperiment, DemSimulation, DemStatus, DemSystems, RecordingCursor, write_outputs};
+use crate::io::checkpoint::RecordingCheckpoint;
 use nalgebra::Vector3;
 
 use crate::analysis::band::BandReport;
@@ -152,6 +153,10 @@ pub enum RecordingError {
 pub struct DemRecording {
     rec: RecordingStream,
     options: RecordingOptions,
+    /// The recording id (a resumed run's continuation file carries the same).
+    recording_id: String,
+    /// The first file of a file recording (what a checkpoint names).
+    first_file: Option<PathBuf>,
     frames: u64,
     rows_seen: u64,
     last_step: Option<u64>,
@@ -202,8 +207,53 @@ fn blueprint() -> rerun::blueprint::Blueprint {
 impl DemRecording {
     /// Opens the sink, sends the blueprint and logs the static scene data.
     pub fn start(scene: &Scene, sim: &Simulation, options: RecordingOptions) -> Result<Self, RecordingError> {
+        let nanos = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_nanos());
+        let id = format!("shearlab-{}-{nanos:x}", crate::io::scene::text_hash(&scene.text));
+        let first_file = match &options.sink {
+            Sink::File(p) => Some(p.clone()),
+            _ => None,
+        };
+        Self::open(scene, sim, options, id, first_file)
+    }
+
+    /// Goes on with the file recording of a checkpoint ([`RecordingCheckpoint`]) for a run
+    /// resumed at `step`: into [`RecordingCheckpoint::continuation`], under the same recording
+    /// id (the viewer opens both files as one recording), with the same options and cursor.
+    pub fn resume(scene: &Scene, sim: &Simulation, cp: &RecordingCheckpoint, step: u64) -> Result<Self, RecordingError> {
+        let color_by = <ColorBy as clap::ValueEnum>::from_str(&cp.color_by, true)
+            .map_err(|e| RecordingError::Stream(format!("checkpoint: recording.color_by: {e}")))?;
+        let options =
+            RecordingOptions { sink: Sink::File(cp.continuation(step)), every: cp.every, contact_every: cp.contact_every, color_by };
+        let mut r = Self::open(scene, sim, options, cp.recording_id.clone(), Some(cp.file.clone()))?;
+        (r.frames, r.rows_seen, r.last_step, r.breaks_logged) = (cp.frames, cp.rows_seen, cp.last_step, cp.breaks_logged);
+        Ok(r)
+    }
+
+    /// The cursor a checkpoint keeps (file recordings only: a viewer's stream is not resumed).
+    pub fn checkpoint(&self) -> Option<RecordingCheckpoint> {
+        Some(RecordingCheckpoint {
+            file: self.first_file.clone()?,
+            recording_id: self.recording_id.clone(),
+            every: self.options.every,
+            contact_every: self.options.contact_every,
+            color_by: format!("{:?}", self.options.color_by).to_lowercase(),
+            frames: self.frames,
+            rows_seen: self.rows_seen,
+            last_step: self.last_step,
+            breaks_logged: self.breaks_logged,
+        })
+    }
+
+    fn open(
+        scene: &Scene,
+        sim: &Simulation,
+        options: RecordingOptions,
+        id: String,
+        first_file: Option<PathBuf>,
+    ) -> Result<Self, RecordingError> {
         let err = |e: &dyn std::fmt::Display| RecordingError::Stream(e.to_string());
         let builder = rerun::RecordingStreamBuilder::new("shearlab")
+            .recording_id(id.clone())
             .recording_name(if scene.file.name.is_empty() { scene.path.display().to_string() } else { scene.file.name.clone() })
             .enabled(true)
             .with_blueprint(blueprint());
@@ -246,7 +296,7 @@ impl DemRecording {
         ] {
             rec.log_static(format!("{ENERGY}/{path}"), &rerun::SeriesLines::new().with_names([name])).map_err(|e| err(&e))?;
         }
-        Ok(Self { rec, options, frames: 0, rows_seen: 0, last_step: None, breaks_logged: 0, seconds: 0.0 })
+        Ok(Self { rec, options, recording_id: id, first_file, frames: 0, rows_seen: 0, last_step: None, breaks_logged: 0, seconds: 0.0 })
     }
 
     /// Logs one frame of the state, with the experiment's measurements of the row if the run
@@ -593,8 +643,18 @@ mod band_line_tests {
 /// context, and installs [`RecordingPlugin`].
 pub fn attach(app: &mut App, scene: &Scene, options: RecordingOptions) -> Result<(), RecordingError> {
     let recording = DemRecording::start(scene, &app.world().resource::<DemSimulation>().0, options)?;
-    app.insert_resource(recording).add_plugins(RecordingPlugin);
+    let cursor = RecordingCursor(recording.checkpoint());
+    app.insert_resource(recording).insert_resource(cursor).add_plugins(RecordingPlugin);
     Ok(())
+}
+
+/// Reattaches the file recording of a resumed run ([`DemRecording::resume`]) to the app of
+/// [`crate::app::runner::resume_app`]; returns the continuation file.
+pub fn attach_resumed(app: &mut App, scene: &Scene, cp: &RecordingCheckpoint, step: u64) -> Result<PathBuf, RecordingError> {
+    let recording = DemRecording::resume(scene, &app.world().resource::<DemSimulation>().0, cp, step)?;
+    let cursor = RecordingCursor(recording.checkpoint());
+    app.insert_resource(recording).insert_resource(cursor).add_plugins(RecordingPlugin);
+    Ok(cp.continuation(step))
 }
 
 fn record_frame(
@@ -603,6 +663,7 @@ fn record_frame(
     experiment: Option<Res<DemExperiment>>,
     mut status: ResMut<DemStatus>,
     r: Option<ResMut<DemRecording>>,
+    cursor: Option<ResMut<RecordingCursor>>,
 ) {
     // The lab adds the plugin at start and the recording only while its record button is on.
     let Some(mut r) = r else { return };
@@ -618,6 +679,9 @@ fn record_frame(
             status.error.get_or_insert(e.to_string());
         }
         r.rows_seen += 1;
+        if let Some(mut c) = cursor {
+            c.0 = r.checkpoint();
+        }
     }
     if status.finished
         && let Err(e) = r.finish()

@@ -9,6 +9,7 @@
 //! | 2 | [`DemSystems::Step`] | `advance_simulation` | steps [`DemSimulation`] until the next output time, the end, or the budget |
 //! | 3 | [`DemSystems::WriteBack`] | `publish_status` | copies clock, energies and contact counts into [`DemStatus`] for renderers and UIs |
 //! | 4 | [`DemSystems::Output`] | `write_outputs` | writes output rows when due, the progress line, and at the end the summary; then sends `AppExit` |
+//! | 5 | [`DemSystems::Checkpoint`] | `write_checkpoint` | with [`Checkpointing`]: writes `checkpoint.json` when due and when an interrupt (SIGINT, SIGTERM) arrived, then ends the run ([`crate::io::checkpoint`]) |
 //!
 //! A render plugin orders its systems after `DemSystems::WriteBack` and reads
 //! `DemSimulation` (state) and `DemStatus`. Headless, each `app.update()` runs one tick: the
@@ -16,6 +17,8 @@
 //! depend on how steps fall into ticks: outputs are taken at fixed simulated times.
 
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
@@ -26,8 +29,9 @@ use indicatif::{ProgressBar, ProgressStyle};
 
 use crate::dem::sim::{StepStats, SystemChoice};
 use crate::dem::{SimState, Simulation};
+use crate::io::checkpoint::{CHECKPOINT_FORMAT, Checkpoint, CheckpointEvery, ClockCheckpoint, RecordingCheckpoint, SnapshotsCheckpoint};
 use crate::io::experiment_files::ExperimentFiles;
-use crate::io::run_files::{RunOutputs, RunSummary, write_state};
+use crate::io::run_files::{RunOutputs, RunSummary, state_step, write_state};
 use crate::io::scene::{Scene, SceneError};
 use crate::lab::experiment::Experiment;
 
@@ -42,6 +46,8 @@ pub enum DemSystems {
     WriteBack,
     /// Measure and write outputs.
     Output,
+    /// Write a checkpoint when due or interrupted ([`Checkpointing`]).
+    Checkpoint,
 }
 
 /// The simulation, owned by the app.
@@ -97,6 +103,11 @@ pub struct DemControl {
     /// lab sets it so that no frame waits on them. [`DemStatus::writing_outputs`] is true
     /// until they are written, then `summary` (or `error`) is set.
     pub end_outputs_off_thread: bool,
+    /// Set (by a signal handler, [`install_interrupt_handler`], or a test) to stop the run at
+    /// the next step boundary: with [`Checkpointing`] the run writes a checkpoint and its
+    /// outputs and ends "interrupted"; without, the flag is ignored. Checked every
+    /// [`DEADLINE_CHECK_STEPS`] steps.
+    pub interrupt: Option<Arc<AtomicBool>>,
 }
 
 /// Steps between two reads of the clock against [`DemControl::deadline`] (a step of a
@@ -112,6 +123,7 @@ impl Default for DemControl {
             deadline: None,
             exit_when_finished: true,
             end_outputs_off_thread: false,
+            interrupt: None,
         }
     }
 }
@@ -131,6 +143,10 @@ pub struct DemStatus {
     /// The end-of-run outputs are being written off the frame thread (see
     /// [`DemControl::end_outputs_off_thread`]).
     pub writing_outputs: bool,
+    /// An interrupt arrived ([`DemControl::interrupt`]); the checkpoint comes at the end of this tick.
+    pub interrupt_pending: bool,
+    /// The run was interrupted and its checkpoint written: what the summary says, with how to resume.
+    pub interrupted: Option<String>,
     pub error: Option<String>,
     /// The summary, once finished.
     pub summary: Option<RunSummary>,
@@ -153,6 +169,27 @@ pub struct DemClock {
 }
 
 impl DemClock {
+    fn checkpoint(&self) -> ClockCheckpoint {
+        ClockCheckpoint {
+            end_time: self.end_time,
+            output_interval: self.output_interval,
+            next_output: self.next_output,
+            last_output_step: self.last_output_step,
+            auto_step: self.auto_step,
+        }
+    }
+
+    fn resume(c: ClockCheckpoint) -> Self {
+        DemClock {
+            end_time: c.end_time,
+            output_interval: c.output_interval,
+            next_output: c.next_output,
+            last_output_step: c.last_output_step,
+            auto_step: c.auto_step,
+            budget: 0,
+        }
+    }
+
     fn due(&self, sim: &Simulation) -> bool {
         sim.state.time >= self.next_output - 0.5 * sim.state.dt
     }
@@ -201,7 +238,10 @@ impl Plugin for DemPlugin {
     fn build(&self, app: &mut App) {
         app.init_resource::<DemControl>()
             .init_resource::<DemStatus>()
-            .configure_sets(FixedUpdate, (DemSystems::SyncIn, DemSystems::Step, DemSystems::WriteBack, DemSystems::Output).chain())
+            .configure_sets(
+                FixedUpdate,
+                (DemSystems::SyncIn, DemSystems::Step, DemSystems::WriteBack, DemSystems::Output, DemSystems::Checkpoint).chain(),
+            )
             .add_systems(
                 FixedUpdate,
                 (
@@ -209,6 +249,7 @@ impl Plugin for DemPlugin {
                     advance_simulation.in_set(DemSystems::Step),
                     publish_status.in_set(DemSystems::WriteBack),
                     (write_outputs, collect_run_end).chain().in_set(DemSystems::Output),
+                    write_checkpoint.in_set(DemSystems::Checkpoint),
                 ),
             );
     }
@@ -225,14 +266,20 @@ fn advance_simulation(
     mut status: ResMut<DemStatus>,
     mut experiment: Option<ResMut<DemExperiment>>,
     mut experiment_files: Option<ResMut<DemExperimentFiles>>,
+    checkpointing: Option<Res<Checkpointing>>,
 ) {
-    if status.finished || status.error.is_some() {
+    if status.finished || status.error.is_some() || status.interrupted.is_some() || status.interrupt_pending {
         return;
     }
     let sim = &mut sim.0;
     let started = Instant::now();
+    let interrupt = control.interrupt.as_ref().filter(|_| checkpointing.is_some());
     for k in 0..clock.budget {
         if clock.due(sim) || clock.at_end(sim) {
+            break;
+        }
+        if k % DEADLINE_CHECK_STEPS == 0 && interrupt.is_some_and(|f| f.load(Ordering::SeqCst)) {
+            status.interrupt_pending = true;
             break;
         }
         // Single steps asked for while paused are always taken; playing stops at the deadline.
@@ -284,7 +331,7 @@ pub fn write_outputs(
         return;
     }
     let sim = &mut sim.0;
-    let ending = clock.at_end(sim) || status.error.is_some();
+    let ending = clock.at_end(sim) || status.error.is_some() || status.interrupted.is_some();
     if (clock.due(sim) || ending) && clock.last_output_step != Some(sim.state.step) {
         match rec.outputs.as_mut().map(|out| out.record(sim)) {
             Some(Err(e)) => {
@@ -326,21 +373,23 @@ pub fn write_outputs(
         let exp = experiment.as_ref().map(|e| &e.0);
         let (wall, threads) = (wall, rec.threads);
         status.finished = true;
+        let interrupted = status.interrupted.is_some();
+        let error = status.error.clone().or(status.interrupted.clone());
         if control.end_outputs_off_thread {
             // The band analysis and the charts take seconds on a large specimen: a window
             // must not stall on them. The writer owns copies of what it reads.
-            let (scene, st, stats, error) = (rec.scene.clone(), sim.state.clone(), sim.stats().clone(), status.error.clone());
+            let (scene, st, stats) = (rec.scene.clone(), sim.state.clone(), sim.stats().clone());
             let systems = sim.system_choices(threads);
             let files = files.zip(exp.cloned());
             rec.end_writer = Some(std::thread::spawn(move || {
                 let (files, exp) = files.map_or((None, None), |(f, e)| (Some(f), Some(e)));
-                write_run_end(outputs, files.zip(exp.as_ref()), &scene, &st, &stats, systems, wall, threads, error)
+                write_run_end(outputs, files.zip(exp.as_ref()), &scene, &st, &stats, systems, (wall, threads), error, interrupted)
             }));
             status.writing_outputs = true;
         } else {
             let systems = sim.system_choices(threads);
             let (summary, error) =
-                write_run_end(outputs, files.zip(exp), &rec.scene, &sim.state, sim.stats(), systems, wall, threads, status.error.clone());
+                write_run_end(outputs, files.zip(exp), &rec.scene, &sim.state, sim.stats(), systems, (wall, threads), error, interrupted);
             conclude(&mut status, summary, error, &control, &mut exit);
         }
     }
@@ -348,7 +397,8 @@ pub fn write_outputs(
 
 /// What the end of a run writes: the experiment's files (charts, band analysis,
 /// `experiment.json`), then the streams' renames and `summary.json`. Returns the summary and
-/// the run's error, if any (the one it ended with, or the first write that failed).
+/// the run's error, if any (the one it ended with, or the first write that failed; an
+/// interrupted run's says how to resume).
 #[allow(clippy::too_many_arguments)]
 fn write_run_end(
     mut outputs: RunOutputs,
@@ -357,9 +407,9 @@ fn write_run_end(
     st: &SimState,
     stats: &StepStats,
     systems: Vec<SystemChoice>,
-    wall: f64,
-    threads: usize,
+    (wall, threads): (f64, usize),
     mut error: Option<String>,
+    interrupted: bool,
 ) -> (Option<RunSummary>, Option<String>) {
     if let Some((files, exp)) = experiment {
         match files.finish(exp, st, error.as_deref()) {
@@ -369,7 +419,7 @@ fn write_run_end(
             }
         }
     }
-    match outputs.finish(scene, st, stats, systems, wall, threads, error.clone()) {
+    match outputs.finish(scene, st, stats, systems, wall, threads, error.clone(), interrupted) {
         Ok(summary) => (Some(summary), error),
         Err(e) => (None, Some(error.unwrap_or(format!("writing outputs: {e}")))),
     }
@@ -503,7 +553,11 @@ impl DemRun {
 /// be added; then [`finish_plugins`] (or [`run_to_end`]) readies it, and each `app.update()`
 /// runs one tick; `DemStatus::finished` says when the run is over.
 pub fn headless_app(scene: &Scene, out: &Path, threads: usize, progress: bool) -> Result<App, RunError> {
-    let run = DemRun::new(scene, out, threads, progress)?;
+    Ok(headless_app_of(DemRun::new(scene, out, threads, progress)?))
+}
+
+/// The headless app of `run`.
+fn headless_app_of(run: DemRun) -> App {
     let tick = Duration::from_millis(10);
     let mut app = App::new();
     app.add_plugins(MinimalPlugins)
@@ -511,7 +565,7 @@ pub fn headless_app(scene: &Scene, out: &Path, threads: usize, progress: bool) -
         .insert_resource(TimeUpdateStrategy::ManualDuration(tick))
         .add_plugins(DemPlugin);
     run.insert_into(app.world_mut());
-    Ok(app)
+    app
 }
 
 /// Why a run could not start.
@@ -521,6 +575,9 @@ pub enum RunError {
     Scene(SceneError),
     #[error("{0}: {1}")]
     Io(PathBuf, std::io::Error),
+    /// A run that cannot be resumed, and why (the message names the file).
+    #[error("{0}")]
+    Resume(String),
 }
 
 /// Runs `scene` headless to its end and returns the summary (which carries the error if the
@@ -566,8 +623,17 @@ pub struct StateSnapshots {
 
 /// Saves states into `<out>/states/` every `every` output rows (see [`StateSnapshots`]).
 pub fn save_states(app: &mut App, out: &Path, every: u64) {
-    app.insert_resource(StateSnapshots { dir: out.into(), every: every.max(1), rows: 0, last_step: None })
-        .add_systems(FixedUpdate, write_state_snapshot.in_set(DemSystems::Output).before(write_outputs));
+    add_snapshots(app, StateSnapshots { dir: out.into(), every: every.max(1), rows: 0, last_step: None });
+}
+
+fn add_snapshots(app: &mut App, snapshots: StateSnapshots) {
+    app.insert_resource(snapshots).add_systems(FixedUpdate, write_state_snapshot.in_set(DemSystems::Output).before(write_outputs));
+}
+
+impl StateSnapshots {
+    fn checkpoint(&self) -> SnapshotsCheckpoint {
+        SnapshotsCheckpoint { every: self.every, rows: self.rows, last_step: self.last_step }
+    }
 }
 
 fn write_state_snapshot(sim: Res<DemSimulation>, clock: Res<DemClock>, mut snaps: ResMut<StateSnapshots>, mut status: ResMut<DemStatus>) {
@@ -585,4 +651,230 @@ fn write_state_snapshot(sim: Res<DemSimulation>, clock: Res<DemClock>, mut snaps
     if let Err(e) = write_state(&snaps.dir, &sim.state) {
         status.error.get_or_insert(format!("saving the state at step {}: {e}", sim.state.step));
     }
+}
+
+/// Checkpoints of a headless run ([`crate::io::checkpoint`]): `checkpoint.json` in the run
+/// folder at the first output row at or after every `every` (if given), and whenever
+/// [`DemControl::interrupt`] is raised, after which the run ends "interrupted". Checkpoints
+/// come at the end of a tick ([`DemSystems::Checkpoint`]), after every output of the tick.
+#[derive(Resource, Debug, Clone)]
+pub struct Checkpointing {
+    pub every: Option<CheckpointEvery>,
+    /// The next due point (s or steps).
+    next_due: f64,
+    last_step: Option<u64>,
+    /// Checkpoints written by this process.
+    pub written: u64,
+}
+
+impl Checkpointing {
+    /// Checkpoints every `every` (none: only on an interrupt), the first at the first output row.
+    pub fn new(every: Option<CheckpointEvery>) -> Self {
+        Checkpointing { every, next_due: 0.0, last_step: None, written: 0 }
+    }
+}
+
+/// The recording's cursor, published by the recording plugin at every frame so a checkpoint
+/// can hold it (the recording is an optional adapter; the runner does not depend on it).
+#[derive(Resource, Debug, Clone, Default)]
+pub struct RecordingCursor(pub Option<RecordingCheckpoint>);
+
+/// Adds checkpoints ([`Checkpointing`]) to a headless app.
+pub fn checkpoint_every(app: &mut App, every: Option<CheckpointEvery>) {
+    app.insert_resource(Checkpointing::new(every));
+}
+
+/// Installs a SIGINT/SIGTERM/SIGHUP handler (Ctrl-C, a cluster's wall-clock limit, a closed
+/// terminal) that raises the returned flag; put it into [`DemControl::interrupt`]. A second
+/// signal ends the process at once (exit status 130): the last checkpoint is whole, being
+/// written atomically.
+pub fn install_interrupt_handler() -> Result<Arc<AtomicBool>, String> {
+    let flag = Arc::new(AtomicBool::new(false));
+    let raised = flag.clone();
+    ctrlc::try_set_handler(move || {
+        if raised.swap(true, Ordering::SeqCst) {
+            eprintln!("\nsecond interrupt: stopping now; resume from the last checkpoint");
+            std::process::exit(130);
+        }
+        eprintln!("\ninterrupt: writing a checkpoint and the outputs so far (interrupt again to stop at once)");
+    })
+    .map_err(|e| format!("installing the interrupt handler: {e}"))?;
+    Ok(flag)
+}
+
+#[allow(clippy::too_many_arguments)]
+fn write_checkpoint(
+    cp: Option<ResMut<Checkpointing>>,
+    sim: Res<DemSimulation>,
+    clock: Res<DemClock>,
+    mut rec: ResMut<DemRecorder>,
+    mut status: ResMut<DemStatus>,
+    experiment: Option<Res<DemExperiment>>,
+    mut experiment_files: Option<ResMut<DemExperimentFiles>>,
+    snapshots: Option<Res<StateSnapshots>>,
+    recording: Option<Res<RecordingCursor>>,
+) {
+    let Some(mut cp) = cp else { return };
+    let sim = &sim.0;
+    let st = &sim.state;
+    if status.finished || rec.outputs.is_none() || status.error.is_some() || cp.last_step == Some(st.step) {
+        return;
+    }
+    let at_row = clock.last_output_step == Some(st.step) && !clock.at_end(sim);
+    let due = at_row && cp.every.is_some_and(|e| e.due(cp.next_due, st.step, st.time, st.dt));
+    if !(due || status.interrupt_pending) {
+        return;
+    }
+    if let Some(e) = cp.every
+        && at_row
+    {
+        cp.next_due = e.advance(cp.next_due, st.step, st.time, st.dt);
+    }
+    cp.last_step = Some(st.step);
+    let reason = if status.interrupt_pending { "interrupt" } else { "interval" };
+    let written = (|| -> Result<PathBuf, String> {
+        let dir = rec.dir.clone();
+        let outputs = rec.outputs.as_mut().expect("checked above").checkpoint().map_err(|e| format!("flushing the outputs: {e}"))?;
+        let experiment = match (experiment.as_ref(), experiment_files.as_mut().and_then(|f| f.files.as_mut())) {
+            (Some(exp), Some(files)) => Some(files.checkpoint(&exp.0).map_err(|e| format!("flushing experiment.csv: {e}"))?),
+            _ => None,
+        };
+        let checkpoint = Checkpoint {
+            format: CHECKPOINT_FORMAT,
+            shearlab_version: env!("CARGO_PKG_VERSION").into(),
+            scene_path: rec.scene.path.clone(),
+            scene_text: rec.scene.text.clone(),
+            threads: rec.threads,
+            wall_seconds: rec.started.elapsed().as_secs_f64(),
+            reason: reason.into(),
+            state: st.clone(),
+            sim: sim.checkpoint(),
+            clock: clock.checkpoint(),
+            outputs,
+            experiment,
+            snapshots: snapshots.map(|s| s.checkpoint()),
+            recording: recording.and_then(|r| r.0.clone()),
+            every: cp.every,
+            next_due: cp.next_due,
+        };
+        checkpoint.write(&dir).map_err(|e| format!("{}: {e}", dir.join(crate::io::checkpoint::CHECKPOINT_FILE).display()))
+    })();
+    match written {
+        Ok(_) => {
+            cp.written += 1;
+            if status.interrupt_pending {
+                status.interrupted = Some(format!(
+                    "interrupted at step {} (t = {:e} s); checkpoint written: continue with `shearlab resume {}`",
+                    st.step,
+                    st.time,
+                    rec.dir.display()
+                ));
+            }
+        }
+        Err(e) => {
+            status.error.get_or_insert(format!("writing the checkpoint at step {}: {e}", st.step));
+        }
+    }
+}
+
+/// What a resumed run keeps beside the app: the scene, and the recording's cursor (the
+/// caller reattaches the recording, [`crate::app::recording`]).
+pub struct Resumed {
+    pub scene: Scene,
+    /// The step the run resumes at.
+    pub step: u64,
+    pub recording: Option<RecordingCheckpoint>,
+}
+
+impl DemRun {
+    /// The run of the checkpoint in `dir` ([`Checkpoint::read`]), its streams reopened at
+    /// their recorded lengths; `threads` overrides the run's (results do not depend on it).
+    /// The interrupted run's `summary.json` and any state saved after the checkpoint's step
+    /// (by a run killed later) are removed: the resumed run writes them again.
+    pub fn resume(
+        dir: &Path,
+        threads: Option<usize>,
+        progress: bool,
+    ) -> Result<(DemRun, Checkpointing, Option<StateSnapshots>, Resumed), RunError> {
+        let cp = Checkpoint::read(dir).map_err(RunError::Resume)?;
+        let summary = dir.join("summary.json");
+        if let Ok(text) = std::fs::read_to_string(&summary)
+            && let Ok(s) = serde_json::from_str::<RunSummary>(&text)
+            && s.status == "completed"
+        {
+            return Err(RunError::Resume(format!("{}: the run completed; there is nothing to resume", summary.display())));
+        }
+        let scene = Scene::parse(&cp.scene_path, cp.scene_text).map_err(RunError::Scene)?;
+        let threads = threads.unwrap_or(cp.threads);
+        let step = cp.state.step;
+        let shown = dir.join(crate::io::checkpoint::CHECKPOINT_FILE).display().to_string();
+        let sim = Simulation::resume(cp.state, cp.sim, threads).map_err(|e| RunError::Resume(format!("{shown}: state: {e}")))?;
+        if scene.file.stages.is_empty() == cp.experiment.is_some() {
+            return Err(RunError::Resume(format!("{shown}: experiment: the checkpoint's experiment does not match the scene's stages")));
+        }
+        let outputs = RunOutputs::resume(dir, &scene, cp.outputs).map_err(|e| RunError::Resume(format!("{shown}: {e}")))?;
+        let experiment = match cp.experiment {
+            Some(ec) => {
+                let (files, exp) = ExperimentFiles::resume(dir, ec).map_err(|e| RunError::Resume(format!("{shown}: {e}")))?;
+                let reference = files.reference().cloned();
+                Some((DemExperiment(exp), DemExperimentFiles { files: Some(files), reference }))
+            }
+            None => None,
+        };
+        remove_after(dir, step).map_err(|e| RunError::Io(dir.into(), e))?;
+        let started = Instant::now().checked_sub(Duration::from_secs_f64(cp.wall_seconds.max(0.0))).unwrap_or_else(Instant::now);
+        let run = DemRun {
+            sim: DemSimulation(sim),
+            clock: DemClock::resume(cp.clock),
+            recorder: DemRecorder {
+                scene: scene.clone(),
+                dir: dir.into(),
+                outputs: Some(outputs),
+                threads,
+                started,
+                progress: progress.then(|| (progress_bar(), Instant::now())),
+                end_writer: None,
+            },
+            experiment,
+        };
+        let checkpointing = Checkpointing { every: cp.every, next_due: cp.next_due, last_step: Some(step), written: 0 };
+        let snapshots =
+            cp.snapshots.map(|s| StateSnapshots { dir: dir.into(), every: s.every.max(1), rows: s.rows, last_step: s.last_step });
+        Ok((run, checkpointing, snapshots, Resumed { scene, step, recording: cp.recording }))
+    }
+}
+
+/// Removes what a run interrupted at `step` wrote that its resumption writes again: the
+/// summary, and states saved after `step` (with their temporary files).
+fn remove_after(dir: &Path, step: u64) -> std::io::Result<()> {
+    match std::fs::remove_file(dir.join("summary.json")) {
+        Err(e) if e.kind() != std::io::ErrorKind::NotFound => return Err(e),
+        _ => {}
+    }
+    let Ok(entries) = std::fs::read_dir(dir.join("states")) else { return Ok(()) };
+    for entry in entries {
+        let entry = entry?;
+        let Ok(name) = entry.file_name().into_string() else { continue };
+        let (base, tmp) = match name.strip_suffix(".tmp") {
+            Some(b) => (b, true),
+            None => (name.as_str(), false),
+        };
+        if state_step(base).is_some_and(|s| s > step || tmp) {
+            std::fs::remove_file(entry.path())?;
+        }
+    }
+    Ok(())
+}
+
+/// The headless app that resumes the run in `dir` from its checkpoint ([`DemRun::resume`]),
+/// with its checkpoints and saved states going on as before. The caller reattaches a
+/// recording from [`Resumed::recording`] and sets [`DemControl::interrupt`].
+pub fn resume_app(dir: &Path, threads: Option<usize>, progress: bool) -> Result<(App, Resumed), RunError> {
+    let (run, checkpointing, snapshots, resumed) = DemRun::resume(dir, threads, progress)?;
+    let mut app = headless_app_of(run);
+    app.insert_resource(checkpointing);
+    if let Some(s) = snapshots {
+        add_snapshots(&mut app, s);
+    }
+    Ok((app, resumed))
 }

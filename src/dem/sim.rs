@@ -312,6 +312,38 @@ pub struct StepStats {
     pub dashpot_sweeps: u64,
 }
 
+/// What a running simulation holds beside its [`SimState`] that its future depends on, for
+/// a checkpoint ([`Simulation::checkpoint`], [`Simulation::resume`]): the neighbour lists'
+/// reference (when the next rebuild comes, hence which candidate pairs the state lists), the
+/// counters a summary reports, the energy guard's window and tolerance, and the domain. All
+/// SI (m, J).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SimCheckpoint {
+    /// Positions (m) and radii (m) of the grains, and the wall positions (m), at the last
+    /// neighbour rebuild.
+    pub ref_position: Vec<Vector3<f64>>,
+    pub ref_radius: Vec<f64>,
+    pub ref_wall: Vec<Vector3<f64>>,
+    /// Largest grain displacement since that rebuild, m; `None`: a rebuild is due before the
+    /// next force evaluation ([`Simulation::invalidate_neighbours`]).
+    pub max_displacement: Option<f64>,
+    /// Largest radius growth since that rebuild, m.
+    pub max_growth: f64,
+    /// Neighbour rebuilds so far.
+    pub rebuilds: u64,
+    /// Gauss–Seidel sweeps of the implicit dashpots so far.
+    pub dashpot_sweeps: u64,
+    /// The run's domain, lower and upper corner, m ([`DOMAIN_PADDING`]).
+    pub domain: [Vector3<f64>; 2],
+    /// The ledger at the start of the guard's current window, and that step.
+    pub window_start: EnergyLedger,
+    pub window_step: u64,
+    /// Steps per guard window.
+    pub window_steps: u64,
+    /// The energy guard's tolerance ([`energy_tolerance`]), dimensionless.
+    pub energy_tolerance: f64,
+}
+
 /// Scratch data of a running simulation: rebuilt from the state, never saved.
 struct Workspace {
     table: PairTable,
@@ -728,15 +760,25 @@ impl Simulation {
         }
         validate_state(&state)?;
         let table = PairTable::build(&state.materials);
-        for (i, &m) in state.particles.material.iter().enumerate() {
-            if state.materials[m as usize].rigid {
-                return Err(SimError::Invalid(format!(
-                    "particle {i} has the rigid material '{}'; only walls may be rigid",
-                    state.materials[m as usize].name
-                )));
-            }
-        }
+        refuse_rigid_particles(&state)?;
         check_time_step(&state, &table)?;
+        let mut sim = Simulation::new_unstarted(state, table, threads)?;
+        sim.rebuild_neighbours()?;
+        sim.ws.v_end.clone_from(&sim.state.particles.velocity);
+        sim.ws.w_end.clone_from(&sim.state.particles.angular_velocity);
+        if sim.state.step == 0 {
+            // Forces at t = 0 without advancing any history (a resumed state has its own).
+            sim.state.energy.kinetic = sim.forces_and_kick(0.0, false)[0];
+            sim.state.energy.initial = sim.state.energy.mechanical();
+        }
+        sim.ws.window = (sim.state.energy.clone(), sim.state.step);
+        Ok(sim)
+    }
+
+    /// The simulation of a validated `state` under `table`, with an empty workspace: no
+    /// neighbour lists, no forces evaluated ([`Simulation::new`] and [`Simulation::resume`]
+    /// finish it).
+    fn new_unstarted(state: SimState, table: PairTable, threads: usize) -> Result<Self, SimError> {
         let pool = if threads > 1 {
             let pool =
                 rayon::ThreadPoolBuilder::new().num_threads(threads).build().map_err(|e| SimError::Invalid(format!("thread pool: {e}")))?;
@@ -749,7 +791,7 @@ impl Simulation {
         let energy_tolerance = (energy_tolerance(critical_time_step(&state, &table).smallest().map(|c| state.dt / c.dt))
             + mindlin_unbooked_share(&state, &table))
         .min(ENERGY_GROWTH_FACTOR);
-        let mut sim = Simulation {
+        Ok(Simulation {
             state,
             ws: Workspace {
                 table,
@@ -780,16 +822,102 @@ impl Simulation {
                 window_steps: DEFAULT_GUARD_WINDOW_STEPS,
                 energy_tolerance,
             },
-        };
-        sim.rebuild_neighbours()?;
+        })
+    }
+
+    /// What this simulation needs beside its state to go on bit for bit from here
+    /// ([`SimCheckpoint`]); with the state, [`Simulation::resume`] continues it.
+    pub fn checkpoint(&self) -> SimCheckpoint {
+        let ws = &self.ws;
+        SimCheckpoint {
+            ref_position: ws.ref_position.clone(),
+            ref_radius: ws.ref_radius.clone(),
+            ref_wall: ws.ref_wall.clone(),
+            max_displacement: Some(ws.max_displacement).filter(|d| d.is_finite()),
+            max_growth: ws.max_growth,
+            rebuilds: ws.stats.rebuilds,
+            dashpot_sweeps: ws.stats.dashpot_sweeps,
+            domain: [ws.domain.0, ws.domain.1],
+            window_start: ws.window.0.clone(),
+            window_step: ws.window.1,
+            window_steps: ws.window_steps,
+            energy_tolerance: ws.energy_tolerance,
+        }
+    }
+
+    /// Continues a simulation from `state` and its [`SimCheckpoint`] (both taken at the same
+    /// step by [`Simulation::checkpoint`]): the neighbour lists are the state's own candidate
+    /// lists with their reference positions, so the next rebuild comes at the step it would
+    /// have come at, and the guard's window, tolerance and domain are the run's. The steps that
+    /// follow equal those of the uninterrupted run bit for bit, on any thread count. The state
+    /// is validated ([`validate_state`]) and the checkpoint checked against it.
+    pub fn resume(state: SimState, checkpoint: SimCheckpoint, threads: usize) -> Result<Self, SimError> {
+        if !(1..=MAX_THREADS).contains(&threads) {
+            return Err(SimError::Invalid(format!("threads: {threads} must lie in 1..={MAX_THREADS}")));
+        }
+        validate_state(&state)?;
+        let c = checkpoint;
+        let n = state.particles.len();
+        let bad = |s: String| Err(SimError::Invalid(format!("checkpoint: {s}")));
+        if c.ref_position.len() != n || c.ref_radius.len() != n || c.ref_wall.len() != state.walls.len() {
+            return bad(format!(
+                "neighbour reference of {} positions, {} radii and {} walls for a state of {n} particles and {} walls",
+                c.ref_position.len(),
+                c.ref_radius.len(),
+                c.ref_wall.len(),
+                state.walls.len()
+            ));
+        }
+        let finite = |v: &Vector3<f64>| v.iter().all(|x| x.is_finite());
+        if !(c.ref_position.iter().chain(&c.ref_wall).chain(&c.domain).all(finite)
+            && c.ref_radius.iter().all(|r| r.is_finite())
+            && c.max_displacement.is_none_or(|d| d >= 0.0 && d.is_finite())
+            && c.max_growth.is_finite()
+            && c.energy_tolerance.is_finite()
+            && c.energy_tolerance > 0.0)
+        {
+            return bad("a non-finite or negative neighbour reference, domain or guard tolerance".into());
+        }
+        if !state.pairs.windows(2).all(|w| (w[0].i, w[0].j) < (w[1].i, w[1].j))
+            || !state.wall_contacts.windows(2).all(|w| (w[0].grain, w[0].wall) < (w[1].grain, w[1].wall))
+        {
+            return bad("the state's contact lists are not sorted".into());
+        }
+        if c.window_step > state.step {
+            return bad(format!("guard window starts at step {} after the state's step {}", c.window_step, state.step));
+        }
+        let table = PairTable::build(&state.materials);
+        refuse_rigid_particles(&state)?;
+        check_time_step(&state, &table)?;
+        for pc in &state.pairs {
+            let (a, b) = (state.particles.material[pc.i as usize], state.particles.material[pc.j as usize]);
+            table.check(a, b).map_err(|source| SimError::NoContactLaw { a: pc.i as usize, b: pc.j as usize, step: state.step, source })?;
+        }
+        for wc in &state.wall_contacts {
+            let (g, w) = (wc.grain as usize, wc.wall as usize);
+            table.check(state.particles.material[g], state.walls[w].material).map_err(|source| SimError::NoWallLaw {
+                grain: g,
+                wall: state.walls[w].name.clone(),
+                step: state.step,
+                source,
+            })?;
+        }
+        let mut sim = Simulation::new_unstarted(state, table, threads)?;
+        let ws = &mut sim.ws;
+        ws.ref_position = c.ref_position;
+        ws.ref_radius = c.ref_radius;
+        ws.ref_wall = c.ref_wall;
+        ws.max_displacement = c.max_displacement.unwrap_or(f64::INFINITY);
+        ws.max_growth = c.max_growth;
+        ws.stats.rebuilds = c.rebuilds;
+        ws.stats.dashpot_sweeps = c.dashpot_sweeps;
+        ws.domain = (c.domain[0], c.domain[1]);
+        ws.window = (c.window_start, c.window_step);
+        ws.window_steps = c.window_steps.max(GUARD_MIN_WINDOW_STEPS);
+        ws.energy_tolerance = c.energy_tolerance;
+        index_lists(&sim.state, &mut sim.ws);
         sim.ws.v_end.clone_from(&sim.state.particles.velocity);
         sim.ws.w_end.clone_from(&sim.state.particles.angular_velocity);
-        if sim.state.step == 0 {
-            // Forces at t = 0 without advancing any history (a resumed state has its own).
-            sim.state.energy.kinetic = sim.forces_and_kick(0.0, false)[0];
-            sim.state.energy.initial = sim.state.energy.mechanical();
-        }
-        sim.ws.window = (sim.state.energy.clone(), sim.state.step);
         Ok(sim)
     }
 
@@ -1181,37 +1309,7 @@ impl Simulation {
         ws.ref_wall = st.walls.iter().map(|w| w.position).collect();
         ws.max_displacement = 0.0;
         ws.max_growth = 0.0;
-        // CSR of the list by i (it is sorted by i) and by j (slots in increasing pair order).
-        let n = p.len();
-        ws.pair_start.clear();
-        ws.pair_start.resize(n + 1, 0);
-        ws.j_start.clear();
-        ws.j_start.resize(n + 1, 0);
-        for c in &st.pairs {
-            ws.pair_start[c.i as usize + 1] += 1;
-            ws.j_start[c.j as usize + 1] += 1;
-        }
-        for a in 0..n {
-            ws.pair_start[a + 1] += ws.pair_start[a];
-            ws.j_start[a + 1] += ws.j_start[a];
-        }
-        let mut fill = ws.j_start.clone();
-        ws.j_pairs.clear();
-        ws.j_pairs.resize(st.pairs.len(), 0);
-        for (k, c) in st.pairs.iter().enumerate() {
-            ws.j_pairs[fill[c.j as usize] as usize] = k as u32;
-            fill[c.j as usize] += 1;
-        }
-        ws.j_out.resize(st.pairs.len(), JOut::default());
-        ws.wall_start.clear();
-        ws.wall_start.resize(n + 1, 0);
-        for c in &st.wall_contacts {
-            ws.wall_start[c.grain as usize + 1] += 1;
-        }
-        for a in 0..n {
-            ws.wall_start[a + 1] += ws.wall_start[a];
-        }
-        ws.wall_out.resize(st.wall_contacts.len(), JOut::default());
+        index_lists(st, ws);
         Ok(())
     }
 
@@ -1649,6 +1747,55 @@ fn domain_of(st: &SimState) -> (Vector3<f64>, Vector3<f64>) {
     let r_max = p.radius.iter().cloned().fold(0.0, f64::max);
     let pad = (DOMAIN_PADDING * (hi - lo).max()).max(10.0 * 2.0 * r_max);
     (lo.add_scalar(-pad), hi.add_scalar(pad))
+}
+
+/// The CSR indices of the candidate lists `st.pairs` (sorted by i) and `st.wall_contacts`
+/// (sorted by grain): by i, by j (slots in increasing pair order), by grain.
+fn index_lists(st: &SimState, ws: &mut Workspace) {
+    let p = &st.particles;
+    let n = p.len();
+    ws.pair_start.clear();
+    ws.pair_start.resize(n + 1, 0);
+    ws.j_start.clear();
+    ws.j_start.resize(n + 1, 0);
+    for c in &st.pairs {
+        ws.pair_start[c.i as usize + 1] += 1;
+        ws.j_start[c.j as usize + 1] += 1;
+    }
+    for a in 0..n {
+        ws.pair_start[a + 1] += ws.pair_start[a];
+        ws.j_start[a + 1] += ws.j_start[a];
+    }
+    let mut fill = ws.j_start.clone();
+    ws.j_pairs.clear();
+    ws.j_pairs.resize(st.pairs.len(), 0);
+    for (k, c) in st.pairs.iter().enumerate() {
+        ws.j_pairs[fill[c.j as usize] as usize] = k as u32;
+        fill[c.j as usize] += 1;
+    }
+    ws.j_out.resize(st.pairs.len(), JOut::default());
+    ws.wall_start.clear();
+    ws.wall_start.resize(n + 1, 0);
+    for c in &st.wall_contacts {
+        ws.wall_start[c.grain as usize + 1] += 1;
+    }
+    for a in 0..n {
+        ws.wall_start[a + 1] += ws.wall_start[a];
+    }
+    ws.wall_out.resize(st.wall_contacts.len(), JOut::default());
+}
+
+/// Refuses a grain of a rigid material (only walls may be rigid).
+fn refuse_rigid_particles(state: &SimState) -> Result<(), SimError> {
+    for (i, &m) in state.particles.material.iter().enumerate() {
+        if state.materials[m as usize].rigid {
+            return Err(SimError::Invalid(format!(
+                "particle {i} has the rigid material '{}'; only walls may be rigid",
+                state.materials[m as usize].name
+            )));
+        }
+    }
+    Ok(())
 }
 
 /// Refuses a time step above the smallest critical step of `state` under `table`, unless the

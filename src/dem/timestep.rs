@@ -13,7 +13,7 @@
 //!   grains makes it ~8× smaller). Under [`DashpotScheme::Implicit`] the normal dashpots are
 //!   solved after the kick and leave the normal spring's limit at its undamped 2/ω.
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use super::bonds::{damping_coefficients, highest_mode};
 use super::laws::normal::tangent_stiffness;
@@ -21,7 +21,7 @@ use super::material::{HertzDampingParams, LinearDampingParams, PairNormal, PairP
 use super::state::{DashpotScheme, SimState};
 
 /// One stability limit and where it comes from.
-#[derive(Debug, Clone, Serialize, PartialEq)]
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 pub struct StepLimit {
     /// Largest stable Δt for this mode, s.
     pub dt: f64,
@@ -30,7 +30,7 @@ pub struct StepLimit {
 }
 
 /// The critical steps of a state.
-#[derive(Debug, Clone, Serialize, PartialEq, Default)]
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq, Default)]
 pub struct CriticalStep {
     /// Rayleigh step of the softest grain material, s.
     pub rayleigh: Option<f64>,

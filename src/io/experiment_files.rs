@@ -20,7 +20,8 @@ use crate::dem::laws::bond::BreakMode;
 use crate::io::atomic::write_atomic;
 use crate::io::band_files::analyse_band;
 use crate::io::chart::{Chart, Series};
-use crate::io::run_files::{CsvStream, state_file, write_state};
+use crate::io::checkpoint::ExperimentCheckpoint;
+use crate::io::run_files::{CsvStream, read_state, state_file, write_state};
 use crate::lab::experiment::{Experiment, ExperimentRow, Measurement, Stage, StageKind, StageRecord, StrengthAngles};
 use crate::prep::specimen::Section;
 
@@ -173,6 +174,34 @@ impl ExperimentFiles {
     pub fn create(dir: &Path) -> io::Result<Self> {
         let csv = CsvStream::create(dir.join("experiment.csv"), EXPERIMENT_COLUMNS)?;
         Ok(Self { dir: dir.into(), csv, curves: vec![], reference: None })
+    }
+
+    /// Flushes `experiment.csv` and returns what a checkpoint keeps of these files, with the
+    /// experiment itself.
+    pub fn checkpoint(&mut self, experiment: &Experiment) -> io::Result<ExperimentCheckpoint> {
+        Ok(ExperimentCheckpoint {
+            experiment: experiment.clone(),
+            csv: self.csv.mark()?,
+            curves: self.curves.clone(),
+            reference_step: self.reference.as_ref().map(|r| r.step),
+        })
+    }
+
+    /// Reopens the files of a checkpoint in `dir`: `experiment.csv` is cut to its recorded
+    /// length and appended to, and the reference state is read back from its saved file
+    /// (validated). Returns the files and the experiment.
+    pub fn resume(dir: &Path, c: ExperimentCheckpoint) -> Result<(Self, Experiment), String> {
+        let csv = CsvStream::resume(dir, &c.csv).map_err(|e| format!("{}: {e}", dir.join(&c.csv.file).display()))?;
+        let reference = match c.reference_step {
+            Some(step) => Some(read_state(&state_file(dir, step))?),
+            None => None,
+        };
+        Ok((Self { dir: dir.into(), csv, curves: c.curves, reference }, c.experiment))
+    }
+
+    /// The reference state, once loading began.
+    pub fn reference(&self) -> Option<&SimState> {
+        self.reference.as_ref()
     }
 
     /// Appends one row to `experiment.csv`.

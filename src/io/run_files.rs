@@ -18,6 +18,7 @@ use crate::dem::timestep::{CriticalStep, StepLimit};
 use crate::dem::{SimState, Simulation};
 use crate::io::atomic::write_atomic;
 use crate::io::chart::{Chart, Series};
+use crate::io::checkpoint::{CHECKPOINT_FILE, OutputsCheckpoint, StreamMark, partial_name, reopen_stream};
 use crate::io::scene::{ContactColumn, Scene, text_hash};
 
 /// Columns of `trace.csv` (positions m, velocities m/s, angular velocities rad/s, forces N,
@@ -62,11 +63,21 @@ pub fn write_state(dir: &Path, st: &SimState) -> io::Result<PathBuf> {
     Ok(path)
 }
 
+/// Reads a saved state back and validates it ([`crate::dem::sim::validate_state`]): a state
+/// that parses may still be one no simulation or analysis can use. Errors name the file.
+pub fn read_state(path: &Path) -> Result<SimState, String> {
+    let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
+    let state: SimState = serde_json::from_str(&text).map_err(|e| format!("{}: not a shearlab state: {e}", path.display()))?;
+    crate::dem::sim::validate_state(&state).map_err(|e| format!("{}: not a valid state: {e}", path.display()))?;
+    Ok(state)
+}
+
 /// Files a run writes into its folder under fixed names, besides those its `summary.json`
 /// lists and its saved states: the run's own streams, an experiment's files and its band
 /// analysis, the lab's edits.
-pub const RUN_FILES: [&str; 18] = [
+pub const RUN_FILES: [&str; 19] = [
     "summary.json",
+    "checkpoint.json",
     "timeseries.csv",
     "trace.csv",
     "contacts.csv",
@@ -143,8 +154,13 @@ pub fn claim_run_dir(dir: &Path, force: bool) -> Result<(), String> {
             .ok()
             .and_then(|t| serde_json::from_str::<RunSummary>(&t).ok())
             .map_or(String::new(), |s| format!(" of a {} run of {}", s.status, s.scene));
+        let resume = if dir.join(CHECKPOINT_FILE).is_file() {
+            format!(", or `shearlab resume {}` to continue that run from its checkpoint", dir.display())
+        } else {
+            String::new()
+        };
         return Err(format!(
-            "{} holds another run's outputs{status}: {listed}. Give --force to remove them and run there, or choose another --out",
+            "{} holds another run's outputs{status}: {listed}. Give --force to remove them and run there, or choose another --out{resume}",
             dir.display()
         ));
     }
@@ -173,7 +189,7 @@ impl CsvStream {
         I: IntoIterator<Item = S>,
         S: AsRef<[u8]>,
     {
-        let partial = path.with_extension("csv.partial");
+        let partial = partial_name(&path);
         let mut out = csv::Writer::from_writer(BufWriter::new(File::create(&partial)?));
         out.write_record(header)?;
         Ok(Self { path, partial, out })
@@ -186,6 +202,25 @@ impl CsvStream {
         S: AsRef<[u8]>,
     {
         Ok(self.out.write_record(fields)?)
+    }
+
+    /// Flushes and syncs what was written so far, and says how long the stream now is (for a
+    /// checkpoint).
+    pub fn mark(&mut self) -> io::Result<StreamMark> {
+        self.out.flush()?;
+        let file = self.out.get_ref().get_ref();
+        file.sync_data()?;
+        let bytes = file.metadata()?.len();
+        let name = self.path.file_name().expect("a stream has a file name").to_string_lossy().into_owned();
+        Ok(StreamMark { file: name, bytes })
+    }
+
+    /// Reopens the stream `dir/<mark.file>` of a checkpoint for appending after its first
+    /// `mark.bytes` bytes ([`reopen_stream`]).
+    pub fn resume(dir: &Path, mark: &StreamMark) -> io::Result<Self> {
+        let (path, file) = reopen_stream(dir, mark)?;
+        let partial = partial_name(&path);
+        Ok(Self { path, partial, out: csv::Writer::from_writer(BufWriter::new(file)) })
     }
 
     /// Flushes, syncs and renames onto the final name.
@@ -245,7 +280,7 @@ pub struct RunSummary {
     /// Which optional systems ran, and why ([`Simulation::system_choices`]).
     #[serde(default)]
     pub systems: Vec<SystemChoice>,
-    /// "completed" or "failed".
+    /// "completed", "failed" or "interrupted" (by a signal, with a checkpoint to resume from).
     pub status: String,
     pub error: Option<String>,
     /// Files written next to this summary.
@@ -325,6 +360,54 @@ impl RunOutputs {
             time_step_warning: None,
             wall_names: sim.state.walls.iter().map(|w| w.name.clone()).collect(),
             extra: vec![],
+        })
+    }
+
+    /// Flushes every stream and returns what a checkpoint keeps of the writers.
+    pub fn checkpoint(&mut self) -> io::Result<OutputsCheckpoint> {
+        let mut streams = vec![self.timeseries.mark()?];
+        for s in [&mut self.trace, &mut self.contacts].into_iter().flatten() {
+            streams.push(s.mark()?);
+        }
+        Ok(OutputsCheckpoint {
+            streams,
+            traced: self.traced.clone(),
+            contact_rows: self.contact_rows.clone(),
+            critical: self.critical.clone(),
+            running_min: self.running_min.clone(),
+            time_step_warning: self.time_step_warning.clone(),
+            wall_names: self.wall_names.clone(),
+            extra: self.extra.clone(),
+        })
+    }
+
+    /// Reopens the writers of a checkpoint in `dir`: each stream is cut to its recorded
+    /// length and appended to ([`CsvStream::resume`]). The scene must be the checkpoint's.
+    pub fn resume(dir: &Path, scene: &Scene, c: OutputsCheckpoint) -> io::Result<Self> {
+        let stream = |name: &str| -> io::Result<Option<CsvStream>> {
+            c.streams.iter().find(|m| m.file == name).map(|m| CsvStream::resume(dir, m)).transpose()
+        };
+        let missing = |name: &str| io::Error::other(format!("{}: the checkpoint lists no {name}", dir.join(CHECKPOINT_FILE).display()));
+        let trace = stream("trace.csv")?;
+        let contacts = stream("contacts.csv")?;
+        if trace.is_some() != !scene.traced().is_empty() || contacts.is_some() != !scene.file.contact_traces.is_empty() {
+            return Err(io::Error::other("the checkpoint's streams are not the scene's traces"));
+        }
+        if c.contact_rows.len() != scene.file.contact_traces.len() {
+            return Err(io::Error::other("the checkpoint's contact rows are not the scene's contact traces"));
+        }
+        Ok(Self {
+            dir: dir.into(),
+            timeseries: stream("timeseries.csv")?.ok_or_else(|| missing("timeseries.csv"))?,
+            trace,
+            contacts,
+            traced: c.traced,
+            contact_rows: c.contact_rows,
+            critical: c.critical,
+            running_min: c.running_min,
+            time_step_warning: c.time_step_warning,
+            wall_names: c.wall_names,
+            extra: c.extra,
         })
     }
 
@@ -425,6 +508,7 @@ impl RunOutputs {
         wall_seconds: f64,
         threads: usize,
         error: Option<String>,
+        interrupted: bool,
     ) -> io::Result<RunSummary> {
         let mut outputs = vec!["timeseries.csv".to_string()];
         outputs.extend(self.extra.iter().cloned());
@@ -490,11 +574,25 @@ impl RunOutputs {
             time_step_warning: self.time_step_warning,
             systems,
             dashpot_sweeps_per_step: if st.step > 0 { stats.dashpot_sweeps as f64 / st.step as f64 } else { 0.0 },
-            status: if error.is_some() { "failed".into() } else { "completed".into() },
+            status: if interrupted {
+                "interrupted".into()
+            } else if error.is_some() {
+                "failed".into()
+            } else {
+                "completed".into()
+            },
             error,
             outputs,
         };
         write_atomic(&self.dir.join("summary.json"), serde_json::to_string_pretty(&summary).map_err(io::Error::other)?.as_bytes())?;
+        // A completed run needs no checkpoint; a failed or interrupted one keeps it (a full
+        // disk, say, can be freed and the run resumed).
+        if summary.status == "completed" {
+            match std::fs::remove_file(self.dir.join(CHECKPOINT_FILE)) {
+                Err(e) if e.kind() != io::ErrorKind::NotFound => return Err(e),
+                _ => {}
+            }
+        }
         Ok(summary)
     }
 }

@@ -148,7 +148,7 @@ pub const DEFAULT_SERVO_RATE: f64 = 0.1;
 pub const LOAD_RAMP_STRAIN: f64 = 1e-3;
 
 /// A scripted experiment, SI.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ExperimentPlan {
     pub stages: Vec<Stage>,
     pub drive: Drive,
@@ -176,7 +176,7 @@ pub struct StageRecord {
 }
 
 /// The axial reference of the loading stage.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 struct LoadRef {
     h0: f64,
     spread0: f64,
@@ -266,8 +266,9 @@ impl StrengthAngles {
 }
 
 /// The running experiment (cloned for the end-of-run writer, which may run off the frame
-/// thread).
-#[derive(Clone)]
+/// thread; serialised whole into a run's checkpoint, so a resumed run goes on in the same
+/// stage with the same servo, peak and reference).
+#[derive(Clone, Serialize, Deserialize)]
 pub struct Experiment {
     pub plan: ExperimentPlan,
     current: usize,

@@ -17,6 +17,7 @@ mod invariants;
 mod layers;
 mod recording;
 mod restitution;
+mod resume;
 mod runner;
 mod scene_options;
 mod stability;
