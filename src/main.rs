@@ -506,7 +506,13 @@ fn run(cli: Cli) -> Result<()> {
 
 /// Lets SIGINT, SIGTERM and SIGHUP stop the run with a checkpoint ([`shearlab::app::runner::install_interrupt_handler`]).
 fn interruptible(app: &mut bevy::app::App) -> Result<()> {
-    let flag = shearlab::app::runner::install_interrupt_handler().map_err(anyhow::Error::msg)?;
+    let (flag, handled) = shearlab::app::runner::install_interrupt_handler();
+    if handled.len() < 3 {
+        eprintln!(
+            "note: {} write a checkpoint; the other signals were ignored when shearlab started and stay ignored",
+            if handled.is_empty() { "no signals".to_string() } else { handled.join(", ") }
+        );
+    }
     app.world_mut().resource_mut::<shearlab::app::runner::DemControl>().interrupt = Some(flag);
     Ok(())
 }

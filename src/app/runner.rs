@@ -17,7 +17,6 @@
 //! depend on how steps fall into ticks: outputs are taken at fixed simulated times.
 
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
@@ -31,7 +30,7 @@ use crate::dem::sim::{StepStats, SystemChoice};
 use crate::dem::{SimState, Simulation};
 use crate::io::checkpoint::{CHECKPOINT_FORMAT, Checkpoint, CheckpointEvery, ClockCheckpoint, RecordingCheckpoint, SnapshotsCheckpoint};
 use crate::io::experiment_files::ExperimentFiles;
-use crate::io::run_files::{RunOutputs, RunSummary, state_step, write_state};
+use crate::io::run_files::{RunOutputs, RunSummary, claim_run_dir, state_step, write_state};
 use crate::io::scene::{Scene, SceneError};
 use crate::lab::experiment::Experiment;
 
@@ -107,7 +106,7 @@ pub struct DemControl {
     /// the next step boundary: with [`Checkpointing`] the run writes a checkpoint and its
     /// outputs and ends "interrupted"; without, the flag is ignored. Checked every
     /// [`DEADLINE_CHECK_STEPS`] steps.
-    pub interrupt: Option<Arc<AtomicBool>>,
+    pub interrupt: Option<&'static AtomicBool>,
 }
 
 /// Steps between two reads of the clock against [`DemControl::deadline`] (a step of a
@@ -491,7 +490,10 @@ pub struct DemRun {
 
 impl DemRun {
     /// Builds the simulation of `scene` and creates its outputs in `out`.
+    /// A folder holding another run's outputs is refused ([`claim_run_dir`]: the caller that
+    /// means to replace them removes them first), so two runs' files are never mixed.
     pub fn new(scene: &Scene, out: &Path, threads: usize, progress: bool) -> Result<DemRun, RunError> {
+        claim_run_dir(out, false).map_err(RunError::UsedFolder)?;
         let (mut sim, plan) = scene.build_experiment(threads).map_err(RunError::Scene)?;
         // The energy guard checks each output interval against what it was given.
         sim.set_guard_window((scene.output_interval() / sim.state.dt).round() as u64);
@@ -578,6 +580,9 @@ pub enum RunError {
     /// A run that cannot be resumed, and why (the message names the file).
     #[error("{0}")]
     Resume(String),
+    /// The output folder holds another run's outputs.
+    #[error("{0}")]
+    UsedFolder(String),
 }
 
 /// Runs `scene` headless to its end and returns the summary (which carries the error if the
@@ -684,22 +689,58 @@ pub fn checkpoint_every(app: &mut App, every: Option<CheckpointEvery>) {
     app.insert_resource(Checkpointing::new(every));
 }
 
-/// Installs a SIGINT/SIGTERM/SIGHUP handler (Ctrl-C, a cluster's wall-clock limit, a closed
-/// terminal) that raises the returned flag; put it into [`DemControl::interrupt`]. A second
-/// signal ends the process at once (exit status 130): the last checkpoint is whole, being
-/// written atomically.
-pub fn install_interrupt_handler() -> Result<Arc<AtomicBool>, String> {
-    let flag = Arc::new(AtomicBool::new(false));
-    let raised = flag.clone();
-    ctrlc::try_set_handler(move || {
-        if raised.swap(true, Ordering::SeqCst) {
-            eprintln!("\nsecond interrupt: stopping now; resume from the last checkpoint");
-            std::process::exit(130);
+/// Raised by the signal handler of [`install_interrupt_handler`].
+static INTERRUPTED: AtomicBool = AtomicBool::new(false);
+
+/// Installs a handler of SIGINT, SIGTERM and SIGHUP (Ctrl-C, a cluster's wall-clock limit, a
+/// closed terminal) that raises the returned flag; put it into [`DemControl::interrupt`]. A
+/// signal the process was started ignoring (`nohup`, a background job's SIGINT) stays ignored,
+/// as the shell meant. A second signal ends the process at once (exit status 130): the last
+/// checkpoint is whole, being written atomically. Returns the flag and the signals handled.
+#[cfg(unix)]
+pub fn install_interrupt_handler() -> (&'static AtomicBool, Vec<&'static str>) {
+    extern "C" fn on_signal(_: libc::c_int) {
+        // Only async-signal-safe calls here: an atomic swap, write(2), _exit(2).
+        let second = INTERRUPTED.swap(true, Ordering::SeqCst);
+        let msg: &[u8] = if second {
+            b"\nsecond interrupt: stopping now; resume from the last checkpoint\n"
+        } else {
+            b"\ninterrupt: writing a checkpoint and the outputs so far (interrupt again to stop at once)\n"
+        };
+        // SAFETY: write(2) and _exit(2) are async-signal-safe; `msg` is a static byte string.
+        unsafe {
+            libc::write(libc::STDERR_FILENO, msg.as_ptr().cast(), msg.len());
+            if second {
+                libc::_exit(130);
+            }
         }
-        eprintln!("\ninterrupt: writing a checkpoint and the outputs so far (interrupt again to stop at once)");
-    })
-    .map_err(|e| format!("installing the interrupt handler: {e}"))?;
-    Ok(flag)
+    }
+    let mut handled = vec![];
+    for (signal, name) in [(libc::SIGINT, "SIGINT"), (libc::SIGTERM, "SIGTERM"), (libc::SIGHUP, "SIGHUP")] {
+        // SAFETY: sigaction with a zeroed, then filled struct; the handler only touches an
+        // atomic and async-signal-safe calls.
+        unsafe {
+            let mut old: libc::sigaction = std::mem::zeroed();
+            if libc::sigaction(signal, std::ptr::null(), &mut old) != 0 || old.sa_sigaction == libc::SIG_IGN {
+                continue;
+            }
+            let mut action: libc::sigaction = std::mem::zeroed();
+            action.sa_sigaction = on_signal as *const () as libc::sighandler_t;
+            action.sa_flags = libc::SA_RESTART;
+            libc::sigemptyset(&mut action.sa_mask);
+            if libc::sigaction(signal, &action, std::ptr::null_mut()) == 0 {
+                handled.push(name);
+            }
+        }
+    }
+    (&INTERRUPTED, handled)
+}
+
+/// No signals are handled off Unix: a run stops where it is killed and resumes from its
+/// last periodic checkpoint.
+#[cfg(not(unix))]
+pub fn install_interrupt_handler() -> (&'static AtomicBool, Vec<&'static str>) {
+    (&INTERRUPTED, vec![])
 }
 
 #[allow(clippy::too_many_arguments)]

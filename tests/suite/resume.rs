@@ -25,8 +25,18 @@ const SCENE: &str = "tests/scenes/cylinder_200_load.ron";
 const EVERY: u64 = 4000;
 
 fn shearlab() -> Command {
+    use std::os::unix::process::CommandExt;
     let mut c = Command::new(env!("CARGO_BIN_EXE_shearlab"));
     c.current_dir(root()).stdout(Stdio::null()).stderr(Stdio::piped());
+    // As from a terminal: a test harness started in the background would hand the child an
+    // ignored SIGINT, which shearlab (rightly) leaves ignored.
+    // SAFETY: signal(2) is async-signal-safe, as pre_exec requires.
+    unsafe {
+        c.pre_exec(|| {
+            libc::signal(libc::SIGINT, libc::SIG_DFL);
+            Ok(())
+        });
+    }
     c
 }
 
