@@ -7,7 +7,7 @@
 //! colour scale) is logged once.
 
 use std::collections::{BTreeMap, BTreeSet};
-use std::io::BufReader;
+use std::io::{BufReader, Read, Seek, SeekFrom};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
@@ -659,8 +659,81 @@ pub struct RecordingContents {
 /// file; whatever could be decoded before the damage is not returned.
 pub fn read_recording(path: &Path) -> Result<RecordingContents, RecordingError> {
     let name = path.display().to_string();
-    let file = std::fs::File::open(path).map_err(|e| RecordingError::Io { path: name.clone(), source: e })?;
+    let mut file = std::fs::File::open(path).map_err(|e| RecordingError::Io { path: name.clone(), source: e })?;
     let bytes = file.metadata().map(|m| m.len()).unwrap_or(0);
+    // rerun's decoder allocates a message's claimed length before reading it (a flipped length
+    // byte asked for terabytes and aborted the process) and stops silently at junk after the
+    // footer or decodes a second recording appended to the first (issue #16): the framing is
+    // walked first.
+    check_rrd_framing(&mut file, bytes).map_err(|reason| RecordingError::Damaged { path: name.clone(), reason })?;
+    file.seek(SeekFrom::Start(0)).map_err(|e| RecordingError::Io { path: name.clone(), source: e })?;
+    // The decoder also panics on some damaged Arrow buffers (an offset beyond its buffer): a
+    // damaged file is an error, not a crash of `shearlab inspect` or the lab's replay.
+    std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| decode_recording(&name, file, bytes))).unwrap_or_else(|p| {
+        let why = p.downcast_ref::<String>().cloned().or_else(|| p.downcast_ref::<&str>().map(|s| s.to_string())).unwrap_or_default();
+        Err(RecordingError::Damaged { path: name.clone(), reason: format!("the decoder failed: {why}") })
+    })
+}
+
+/// Bytes of rerun's framing (re_log_encoding 0.36, RRF2): the stream header, each message's
+/// header (kind and payload length, u64 LE each), the stream footer after the `End` message.
+const RRD_STREAM_HEADER: u64 = 12;
+const RRD_MESSAGE_HEADER: u64 = 16;
+const RRD_STREAM_FOOTER: u64 = 32;
+const RRD_KIND_END: u64 = 0;
+const RRD_KIND_LAST: u64 = 3;
+
+/// Walks the framing of one rerun stream in `file` (`n` bytes): every message's length must fit in what
+/// follows it, and nothing may follow the stream's footer (junk appended, or a second
+/// recording written after the first). A file cut between messages passes: the decoder
+/// reports it, with how far it got. A file that does not start with a stream header is left to the decoder too.
+fn check_rrd_framing(file: &mut (impl Read + Seek), n: u64) -> Result<(), String> {
+    let mut head = [0u8; RRD_MESSAGE_HEADER as usize];
+    let mut read_at = |p: u64, buf: &mut [u8]| -> Result<(), String> {
+        file.seek(SeekFrom::Start(p)).and_then(|_| file.read_exact(buf)).map_err(|e| format!("byte {p}: {e}"))
+    };
+    if n < RRD_STREAM_HEADER {
+        return Ok(());
+    }
+    read_at(0, &mut head[..4])?;
+    if &head[..4] != b"RRF2" {
+        return Ok(());
+    }
+    let mut p = RRD_STREAM_HEADER;
+    loop {
+        if n - p < RRD_MESSAGE_HEADER {
+            return Ok(());
+        }
+        read_at(p, &mut head)?;
+        let kind = u64::from_le_bytes(head[..8].try_into().expect("8 bytes"));
+        let len = u64::from_le_bytes(head[8..].try_into().expect("8 bytes"));
+        let left = n - p - RRD_MESSAGE_HEADER;
+        if kind > RRD_KIND_LAST {
+            return Err(format!("byte {p}: not a message header (kind {kind}): the file is damaged or has junk inside"));
+        }
+        if len > left {
+            // A file cut inside a message, or a damaged length: either way nothing to decode there.
+            return Err(format!("cut short or damaged: the message at byte {p} claims {len} bytes, only {left} follow"));
+        }
+        p += RRD_MESSAGE_HEADER + len;
+        if kind == RRD_KIND_END {
+            if n - p < RRD_STREAM_FOOTER {
+                return Ok(());
+            }
+            p += RRD_STREAM_FOOTER;
+            break;
+        }
+    }
+    if p < n {
+        read_at(p, &mut head[..4.min((n - p) as usize)])?;
+        let what = if n - p >= 4 && &head[..4] == b"RRF2" { "a second recording" } else { "junk" };
+        return Err(format!("{} bytes after the recording's footer at byte {p}: {what} appended", n - p));
+    }
+    Ok(())
+}
+
+fn decode_recording(name: &str, file: std::fs::File, bytes: u64) -> Result<RecordingContents, RecordingError> {
+    let name = name.to_string();
     let mut it = DecoderApp::decode_eager(BufReader::new(file))
         .map_err(|e| RecordingError::NotARecording { path: name.clone(), reason: e.to_string() })?;
     let mut out = RecordingContents { bytes, ..Default::default() };

@@ -119,6 +119,26 @@ fn damaged_recordings_are_reported() {
     let bad = out.join("flipped.rrd");
     std::fs::write(&bad, &flipped).unwrap();
     assert!(read_recording(&bad).is_err(), "a corrupted recording was accepted");
+    // issue #16: `inspect` read junk after the footer and a recording written twice over
+    // without a word, and a damaged message length (bytes 20..28: the first message header's
+    // u64 length after the 12-byte stream header and its u64 kind) made the decoder allocate
+    // that many bytes and abort the process.
+    let damaged = |name: &str, data: &[u8]| {
+        let path = out.join(name);
+        std::fs::write(&path, data).unwrap();
+        read_recording(&path).err().unwrap_or_else(|| panic!("{name} was accepted")).to_string()
+    };
+    let e = damaged("junk_after.rrd", &[bytes.as_slice(), b"some junk after the footer"].concat());
+    assert!(e.contains("junk_after.rrd") && e.contains("26 bytes after the recording's footer") && e.contains("junk appended"), "{e}");
+    let e = damaged("twice.rrd", &[bytes.as_slice(), bytes.as_slice()].concat());
+    assert!(
+        e.contains(&format!("{} bytes after the recording's footer at byte {}: a second recording appended", bytes.len(), bytes.len())),
+        "{e}"
+    );
+    let mut long = bytes.clone();
+    long[20..28].copy_from_slice(&(1u64 << 40).to_le_bytes());
+    let e = damaged("length.rrd", &long);
+    assert!(e.contains("the message at byte 12 claims 1099511627776 bytes"), "{e}");
 }
 
 /// A scene written from `text` into the test output folder.
