@@ -11,6 +11,7 @@ mod common;
 mod contact_laws;
 mod dashpots;
 mod experiments;
+mod fuzz;
 mod hertz;
 mod homogenise;
 mod invariants;
