@@ -908,13 +908,13 @@ impl Simulation {
             }
         });
         let n = st.particles.len();
-        out.push(if threads > 1 && n >= PARALLEL_MIN_PARTICLES {
-            SystemChoice::on("thread pool", format!("{threads} threads, {n} particles ≥ {PARALLEL_MIN_PARTICLES}"))
+        // The threshold in use (`set_parallel_threshold` lowers it), so the report says whether
+        // the step really ran on the pool.
+        let min = self.ws.pool.as_ref().map_or(PARALLEL_MIN_PARTICLES, |(_, min)| *min);
+        out.push(if threads > 1 && pool_for(&self.ws.pool, n).is_some() {
+            SystemChoice::on("thread pool", format!("{threads} threads, {n} particles ≥ {min}"))
         } else if threads > 1 {
-            SystemChoice::off(
-                "thread pool",
-                format!("{n} particles < {PARALLEL_MIN_PARTICLES}: below it the fork–join latency exceeds the work; serial"),
-            )
+            SystemChoice::off("thread pool", format!("{n} particles < {min}: below it the fork–join latency exceeds the work; serial"))
         } else {
             SystemChoice::off("thread pool", "--threads 1")
         });

@@ -4,7 +4,7 @@
 
 use std::path::{Path, PathBuf};
 
-use shearlab::app::runner::{DemControl, DemStatus, headless_app, run_scene};
+use shearlab::app::runner::{DemControl, DemSimulation, DemStatus, headless_app, run_scene, run_to_end};
 use shearlab::io::run_files::RunSummary;
 use shearlab::io::scene::Scene;
 
@@ -33,9 +33,7 @@ fn every_scene_in_scenes_runs() {
     for f in files {
         let scene = Scene::load(&f).unwrap_or_else(|e| panic!("{e}"));
         if scene.file.specimen.is_some() {
-            // Experiment scenes take minutes (release) to hours (debug) at full size: here
-            // they must parse and pass every cross-field check; the reduced variants run in
-            // `experiments`.
+            // The experiment scenes run in `every_experiment_scene_runs_shortened`.
             assert!(!scene.file.stages.is_empty(), "{}: a specimen without stages", f.display());
             continue;
         }
@@ -53,6 +51,189 @@ fn every_scene_in_scenes_runs() {
         let expected = (scene.duration() / scene.output_interval()).round() as usize + 1;
         assert!(rows.abs_diff(expected) <= 1, "{}: {rows} rows, expected {expected}", f.display());
         assert!(!out.read_dir().unwrap().any(|e| e.unwrap().path().to_string_lossy().contains(".partial")), "partial files left");
+        let stem = f.file_stem().unwrap().to_string_lossy().into_owned();
+        if let Some(check) = FIG_4_5.iter().find(|(name, _)| *name == stem) {
+            (check.1)(&contact_rows(&out));
+        }
+    }
+}
+
+/// Steps each experiment scene takes in [`every_experiment_scene_runs_shortened`].
+const SHORT_STEPS: u64 = 200;
+
+#[test]
+fn every_experiment_scene_runs_shortened() {
+    // Every shipped experiment scene, prepared as written (inflation to its coordination) and
+    // then run for the simulated time of SHORT_STEPS steps: the end of the run (experiment.csv,
+    // experiment.json, the summary, the reference state if loading began) must be written as
+    // for a full run. The full-size scenes (4 355 and 6 720 grains) take over a minute each to
+    // prepare (`shearlab check scenes/uniaxial_compression.ron`: 85 s release on this 2-core
+    // machine), ten of them beyond CI's budget: they are parsed and checked (every cross-field
+    // check and the specimen plan, what `shearlab run` refuses on before preparing), and their
+    // reduced variants (1 200–1 400 grains, ~2.5 s each), the same files with fewer grains,
+    // run here.
+    let files = scene_files(&root().join("scenes"));
+    let mut ran = 0;
+    for f in files {
+        let scene = Scene::load(&f).unwrap_or_else(|e| panic!("{e}"));
+        let Some(specimen) = &scene.file.specimen else { continue };
+        assert!(scene.specimen_plan().unwrap_or_else(|e| panic!("{e}")).is_some());
+        if specimen.count > SHORT_RUN_MAX_GRAINS {
+            continue;
+        }
+        let stem = f.file_stem().unwrap().to_string_lossy().into_owned();
+        let out = out_dir(&format!("short-{stem}"));
+        let mut app = headless_app(&scene, &out, 1, false).unwrap_or_else(|e| panic!("{}: {e}", f.display()));
+        let dt = app.world().resource::<DemSimulation>().0.state.dt;
+        {
+            let mut clock = app.world_mut().resource_mut::<shearlab::app::runner::DemClock>();
+            clock.end_time = SHORT_STEPS as f64 * dt;
+            clock.output_interval = clock.end_time / 4.0;
+        }
+        let s = run_to_end(app, &out).unwrap();
+        assert_eq!(s.status, "completed", "{stem}: {:?}", s.error);
+        // The stages may lower the step (the container's removal, a bond stage): the run ends
+        // at the simulated time of SHORT_STEPS initial steps.
+        let t_end = timeseries_columns(&out, &["t"]).last().unwrap()[0];
+        assert!(
+            s.steps >= SHORT_STEPS && (t_end - SHORT_STEPS as f64 * dt).abs() <= dt,
+            "{stem}: {} steps, ends at t = {t_end:e} s",
+            s.steps
+        );
+        for o in s.outputs.iter().chain(["experiment.csv", "experiment.json"].iter().map(|s| s.to_string()).collect::<Vec<_>>().iter()) {
+            assert!(out.join(o).is_file(), "{stem}: {o} missing");
+        }
+        // A run that reached its loading stage (the bonded cylinder relaxes within ~130 steps)
+        // saved the reference state every later analysis needs, and it reads back.
+        let record = shearlab::io::experiment_files::ExperimentSummary::read(&out).unwrap();
+        if let Some(step) = record.load_start_step {
+            shearlab::io::study_files::load_state(&out, step).unwrap_or_else(|e| panic!("{stem}: {e}"));
+        }
+        ran += 1;
+    }
+    assert!(ran >= 8, "{ran} reduced experiment scenes ran");
+}
+
+/// Specimens of at most this many grains are prepared and run in CI (the reduced variants,
+/// 1 200–1 400 grains).
+const SHORT_RUN_MAX_GRAINS: usize = 2000;
+
+/// The columns of `contacts.csv` by name, one map per row, and the trace each row belongs to.
+struct ContactRows {
+    header: Vec<String>,
+    rows: Vec<Vec<f64>>,
+}
+
+impl ContactRows {
+    fn col(&self, name: &str) -> usize {
+        self.header.iter().position(|h| h == name).unwrap_or_else(|| panic!("contacts.csv has no {name}"))
+    }
+
+    /// The rows of trace `k`: values of `names`.
+    fn of(&self, k: usize, names: &[&str]) -> Vec<Vec<f64>> {
+        let at: Vec<usize> = names.iter().map(|n| self.col(n)).collect();
+        let trace = self.col("trace");
+        self.rows.iter().filter(|r| r[trace] == k as f64).map(|r| at.iter().map(|&c| r[c]).collect()).collect()
+    }
+}
+
+fn contact_rows(out: &Path) -> ContactRows {
+    let mut r = csv::Reader::from_path(out.join("contacts.csv")).unwrap();
+    let header: Vec<String> = r.headers().unwrap().iter().map(String::from).collect();
+    let rows = r.records().map(|row| row.unwrap().iter().map(|v| v.parse::<f64>().unwrap_or(f64::NAN)).collect()).collect();
+    ContactRows { header, rows }
+}
+
+type Fig45Check = fn(&ContactRows);
+
+/// The Fig 4.5 scenes' curves against the closed forms of their laws (the scenes' headers give
+/// the numbers; SI here).
+const FIG_4_5: [(&str, Fig45Check); 3] =
+    [("fig4_5_normal", fig4_5_normal), ("fig4_5_tangential", fig4_5_tangential), ("fig4_5_rolling", fig4_5_rolling)];
+
+/// Relative agreement asked of a force the law computes from the very overlap, spring or
+/// angle written beside it: both are the same f64 state, printed with round-trip precision, so
+/// only the rounding of the law's few operations separates them (~1e-15); 1e-9 leaves room
+/// for the order of operations and catches any change of the law's form or constants.
+const SAME_STATE: f64 = 1e-9;
+
+fn close(got: f64, want: f64, tol: f64) -> bool {
+    (got - want).abs() <= tol * want.abs().max(f64::MIN_POSITIVE)
+}
+
+fn fig4_5_normal(c: &ContactRows) {
+    // Hertz (4.15): F = 4/3 E* √R* δ^{3/2}, E* = E/(2(1 − ν²)), R* = r1 r2/(r1 + r2); linear
+    // (4.16): F = K δ. No damping: the elastic laws exactly.
+    let (e, nu, r1, r2, k): (f64, f64, f64, f64, f64) = (9.4e10, 0.1, 0.2e-3, 0.4e-3, 3.58077e6);
+    let e_star = e / (2.0 * (1.0 - nu * nu));
+    let r_star = r1 * r2 / (r1 + r2);
+    for (trace, law) in [(0, "Hertz"), (1, "linear")] {
+        let rows = c.of(trace, &["overlap", "normal_force"]);
+        let touching: Vec<&Vec<f64>> = rows.iter().filter(|r| r[0] > 0.0).collect();
+        assert!(touching.len() > 100, "{law}: {} touching rows", touching.len());
+        for r in &touching {
+            let want = if trace == 0 { 4.0 / 3.0 * e_star * r_star.sqrt() * r[0].powf(1.5) } else { k * r[0] };
+            assert!(close(r[1], want, SAME_STATE), "{law}: F = {} N at δ = {} m, the law gives {want} N", r[1], r[0]);
+        }
+        for r in rows.iter().filter(|r| r[0] <= 0.0) {
+            assert_eq!(r[1], 0.0, "{law}: a force across a gap: {r:?}");
+        }
+        // The end point of the figure: δ = 0.12 r1 = 0.024 mm, F = 85.94 N on both laws (K was
+        // chosen so). The overlap grows by v Δt = 1e-9 m a step; 1e-3 relative covers the
+        // last output row's position within an output interval's rounding.
+        let last = rows.last().unwrap();
+        assert!(close(last[0], 0.024e-3, 1e-3) && close(last[1], 85.94, 1e-3), "{law}: ends at {last:?}");
+    }
+}
+
+fn fig4_5_tangential(c: &ContactRows) {
+    // (4.17), (4.18): |f_t| = K_t |u_t| (K_t = 500 N/mm), sticking while K_t |u_t| ≤ μ_s f_n,
+    // sliding at μ_d f_n with the spring held at μ_d f_n / K_t. f_n is the constant Hertz force
+    // at δ = 0.002 mm, 2.067 N.
+    let k_t = 5e5;
+    for (trace, mu_s, mu_d) in [(0, 0.24, 0.24), (1, 0.24, 0.192)] {
+        let rows = c.of(trace, &["normal_force", "tangential_force", "tangential_spring", "tangential_displacement", "sliding"]);
+        let slid = rows.iter().position(|r| r[4] == 1.0).unwrap_or_else(|| panic!("trace {trace} never slides"));
+        assert!(slid > 10 && rows[slid..].iter().all(|r| r[4] == 1.0), "trace {trace}: slides from row {slid} and must keep sliding");
+        for r in &rows {
+            assert!(close(r[0], 2.067, 1e-3), "trace {trace}: f_n = {} N, not the Hertz force at 0.002 mm", r[0]);
+            assert!(close(r[1], k_t * r[2], SAME_STATE), "trace {trace}: |f_t| = {} N, K_t |u_t| = {} N", r[1], k_t * r[2]);
+            assert!(r[1] <= mu_s * r[0] * (1.0 + SAME_STATE), "trace {trace}: |f_t| = {} N above μ_s f_n", r[1]);
+        }
+        // Before the first slip the spring is the whole tangential displacement: the slope K_t
+        // of the figure's first branch.
+        for r in &rows[..slid] {
+            assert!(close(r[1], k_t * r[3], SAME_STATE), "trace {trace}: stick branch |f_t| = {} N at |u| = {} m", r[1], r[3]);
+        }
+        for r in &rows[slid..] {
+            assert!(close(r[1], mu_d * r[0], SAME_STATE), "trace {trace}: sliding |f_t| = {} N, μ_d f_n = {} N", r[1], mu_d * r[0]);
+        }
+    }
+}
+
+fn fig4_5_rolling(c: &ContactRows) {
+    // (4.19)–(4.24): |m| = K_φ |φ_r| with K_φ = K R²/4, R = c_s r_ij, capped at ζ f_n R/4
+    // (ζ = 2.1), beyond which the spring is held at the cap (rolling_plastic). K = 94 000 N/mm,
+    // r_ij = 2 r1 r2/(r1 + r2) = 0.5333 mm (MODEL.md §2, (4.14)); f_n = K δ = 9.4 N at
+    // δ = 1e-4 mm.
+    let (k, r_ij, zeta) = (9.4e7, 2.0 * 0.2e-3 * 0.4e-3 / 0.6e-3, 2.1);
+    for (trace, c_s) in [(0, 0.5), (1, 1.0)] {
+        let r = c_s * r_ij;
+        let k_phi = k * r * r / 4.0;
+        let rows = c.of(trace, &["normal_force", "rolling_moment", "rolling_spring", "rolling_angle", "rolling_plastic"]);
+        let plastic = rows.iter().position(|x| x[4] == 1.0).unwrap_or_else(|| panic!("c_s = {c_s}: never plastic"));
+        assert!(plastic > 10, "c_s = {c_s}: plastic from row {plastic}");
+        for x in &rows {
+            assert!(close(x[0], 9.4, 1e-6), "c_s = {c_s}: f_n = {} N", x[0]);
+            assert!(close(x[1], k_phi * x[2], SAME_STATE), "c_s = {c_s}: |m| = {}, K_φ |φ_r| = {}", x[1], k_phi * x[2]);
+            assert!(x[1] <= zeta * x[0] * r / 4.0 * (1.0 + SAME_STATE), "c_s = {c_s}: |m| = {} above the cap", x[1]);
+        }
+        for x in &rows[..plastic] {
+            assert!(close(x[1], k_phi * x[3], SAME_STATE), "c_s = {c_s}: elastic |m| = {} at angle {}", x[1], x[3]);
+        }
+        for x in rows[plastic..].iter().filter(|x| x[4] == 1.0) {
+            assert!(close(x[1], zeta * x[0] * r / 4.0, SAME_STATE), "c_s = {c_s}: plastic |m| = {}, cap {}", x[1], zeta * x[0] * r / 4.0);
+        }
     }
 }
 
@@ -63,25 +244,35 @@ fn read(dir: &Path, name: &str) -> Vec<u8> {
 #[test]
 fn same_scene_twice_gives_identical_files_on_any_thread_count() {
     // The tangential demonstration (history, sliding) and the dense box (1000 grains, walls,
-    // neighbour rebuilds, damping): traces and time series must match byte for byte.
+    // neighbour rebuilds, damping): traces and time series must match byte for byte. Both are
+    // below PARALLEL_MIN_PARTICLES (4 096), where a 2-thread run would step serially (issue
+    // #16): the pool's threshold is lowered to 0 for these runs, and the 2-thread run's
+    // summary must say the pool ran.
     for (name, file) in [("tangential", "fig4_5_tangential.ron"), ("dense", "dense_box.ron")] {
         let scene = Scene::load(&root().join("scenes").join(file)).unwrap();
-        let runs: Vec<PathBuf> = [(1, "a"), (1, "b"), (2, "c")]
+        let runs: Vec<(PathBuf, RunSummary)> = [(1, "a"), (1, "b"), (2, "c")]
             .iter()
             .map(|(threads, tag)| {
                 let out = out_dir(&format!("det-{name}-{tag}"));
-                run_scene(&scene, &out, *threads, false).unwrap();
-                out
+                let mut app = headless_app(&scene, &out, *threads, false).unwrap();
+                app.world_mut().resource_mut::<DemSimulation>().0.set_parallel_threshold(0);
+                let s = run_to_end(app, &out).unwrap();
+                assert_eq!(s.status, "completed", "{name}/{tag}: {:?}", s.error);
+                (out, s)
             })
             .collect();
+        let pool = |s: &RunSummary| s.systems.iter().find(|c| c.system == "thread pool").expect("a thread-pool entry").clone();
+        assert!(!pool(&runs[0].1).on, "{name}: one thread uses no pool: {:?}", pool(&runs[0].1));
+        let used = pool(&runs[2].1);
+        assert!(used.on && used.reason.starts_with("2 threads"), "{name}: the 2-thread run stepped serially: {used:?}");
         for f in ["timeseries.csv", "contacts.csv", "trace.csv"] {
-            if !runs[0].join(f).exists() {
+            if !runs[0].0.join(f).exists() {
                 continue;
             }
-            let a = read(&runs[0], f);
+            let a = read(&runs[0].0, f);
             assert!(a.len() > 100, "{name}/{f} is nearly empty");
-            assert!(a == read(&runs[1], f), "{name}/{f}: two identical runs differ");
-            assert!(a == read(&runs[2], f), "{name}/{f}: one thread and two threads differ");
+            assert!(a == read(&runs[1].0, f), "{name}/{f}: two identical runs differ");
+            assert!(a == read(&runs[2].0, f), "{name}/{f}: one thread and two threads differ");
         }
     }
 }
