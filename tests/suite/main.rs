@@ -12,6 +12,7 @@ mod contact_laws;
 mod dashpots;
 mod experiments;
 mod fuzz;
+mod golden;
 mod hertz;
 mod homogenise;
 mod invariants;
