@@ -21,5 +21,6 @@ mod recording;
 mod restitution;
 mod runner;
 mod scene_options;
+mod soak;
 mod stability;
 mod window;
