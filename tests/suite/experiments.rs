@@ -3,8 +3,9 @@
 //! band of broken bonds that is absent before the peak; homogenised over REVs on that failed
 //! state (HOMOGENISATION.md §7, issue #4), ||⟨T_M − T⟩||/||⟨T⟩||, |axl⟨T⟩|/||⟨T⟩|| and ||⟨M̄⟩||
 //! of the band REVs shrink from d_R/d50 = 2.5 to 6 (the same run: no second experiment); an
-//! unbonded biaxial specimen localises after its peak, in its rotations and its frictional
-//! dissipation.
+//! unbonded biaxial specimen loaded to 6 % strain is localised in its rotations, its frictional
+//! dissipation and its local shear strain (its peak comes at ~0.05 % strain: the onset after
+//! the peak is not what is checked). No band inclination is asserted (see the tests).
 
 use std::path::PathBuf;
 
@@ -194,7 +195,7 @@ fn membrane_confined_specimen_at_rest(edit: fn(String) -> String, out: &str) {
 }
 
 #[test]
-fn bonded_cylinder_fails_along_a_band_of_broken_bonds() {
+fn bonded_cylinder_fails_along_a_band_of_broken_bonds_absent_before_the_peak() {
     // The reduced bonded cylinder (1 200 grains, Table 5.1 binder) in uniaxial compression
     // until the stress has fallen below 30 % of its peak. Localisation measure (src/band.rs):
     // L = (share of the 15 % highest-scoring grains inside the best slab 4 d50 wide) / (share
@@ -232,12 +233,16 @@ fn bonded_cylinder_fails_along_a_band_of_broken_bonds() {
     let before = snapshots.iter().rev().find(|s| s.0 <= 0.5 * peak_strain).expect("a snapshot before the peak");
     assert!(before.3 < total / 100, "{} bonds broken at strain {} (peak at {peak_strain})", before.3, before.0);
     let input = BandInput { positions: &before.2, rotations: &before.1, radii: &p.radius, include: Some(&include), indicator: None };
-    if let Ok(r) = detect_band(&input, &params) {
-        assert!(!r.localisation.localised, "a band before the peak (strain {}): {:?}", before.0, r.localisation);
-    }
+    // The detection itself must succeed (issue #16: an `if let Ok` let a failed detection pass
+    // as "no band").
+    let r = detect_band(&input, &params).unwrap_or_else(|e| panic!("no band detection before the peak (strain {}): {e}", before.0));
+    assert!(!r.localisation.localised, "a band before the peak (strain {}): {:?}", before.0, r.localisation);
     // The same failed state, homogenised: the indicators of the band REVs shrink with the REV
     // size (HOMOGENISATION.md §7; thesis §6.2, Figs 6.6–6.7). Reference: the
-    // state the experiment saved at the start of loading.
+    // state the experiment saved at the start of loading. What this asserts is the shrinkage
+    // only, which any boundary average over more grains shows; that the indicators concentrate
+    // in the band is printed, not asserted (within the REVs' scatter on this specimen). Not
+    // asserted either: the band's inclination.
     let out = root().join("target/test-out/uniaxial-band");
     let step0 = exp.load_start_step().expect("loading started");
     let path = shearlab::io::run_files::state_file(&out, step0);
@@ -246,7 +251,7 @@ fn bonded_cylinder_fails_along_a_band_of_broken_bonds() {
 }
 
 #[test]
-fn unbonded_biaxial_localises_after_the_peak() {
+fn unbonded_biaxial_localises_by_six_percent_strain_in_rotations_dissipation_and_strain() {
     // The reduced unbonded biaxial specimen (1 400 grains, ~17 d50 wide, smooth walls in depth,
     // membranes at 0.1 MPa) loaded to 6 % axial strain (the thesis reads its band at 5 %,
     // Fig 5.9). Localisation measure (src/band.rs, as for the bonded cylinder): L = (share of
@@ -278,6 +283,10 @@ fn unbonded_biaxial_localises_after_the_peak() {
     let st = &app.world().resource::<DemSimulation>().0.state;
     let (peak, peak_strain) = exp.peak;
     let last = exp.last();
+    // The peak comes at ~0.05 % strain on this specimen (see the end of this test), so the run
+    // is past it from the start: this checks only that the run went on well beyond it. Hence
+    // the name (issue #16: it was "localises_after_the_peak", which any state at 6 % is): the
+    // claim is localisation at the end, on three markers, not its onset after the peak.
     assert!(peak_strain < 0.5 * last.axial_strain, "peak at strain {peak_strain}, the run ends at {}", last.axial_strain);
     assert!(last.axial_stress < 0.95 * peak, "no softening: peak {peak:e} Pa, final {:e} Pa", last.axial_stress);
     let p = &st.particles;
