@@ -4,7 +4,10 @@
 //! within [`WATCHDOG`] fails the test, naming the input (written to `target/test-out/fuzz/`).
 //!
 //! Deterministic: a fixed number of cases per kind, drawn from `shearlab::dem::rng::Rng` with
-//! fixed seeds, so a failure reproduces by its case number. The budget keeps the module to a
+//! fixed seeds, so a failure reproduces by its case number. Except the recordings: the seed
+//! recording is made afresh and rerun writes random ids and wall-clock times into it, so the
+//! same mutation lands on slightly different bytes from run to run (its failing inputs are
+//! kept, as for every kind). The budget keeps the module to a
 //! few seconds of CI time; `SHEARLAB_FUZZ_CASES=<n>` multiplies it by hand (n × the CI budget).
 
 use std::collections::BTreeMap;
@@ -16,9 +19,10 @@ use std::time::Duration;
 use shearlab::dem::rng::Rng;
 use shearlab::io::scene::Scene;
 
-/// A case that runs longer than this is a hang. The slowest legitimate case (building a
-/// mutated 1 000-grain packing, or a 200-grain specimen by inflation, debug profile) takes well
-/// under a second here; 20 s leaves room for a loaded CI machine.
+/// A case that runs longer than this is a hang. The slowest legitimate cases (building a
+/// mutated packing of up to 4 000 grains, or the 200-grain specimen by inflation) take about a
+/// second here (release; our crate is built at opt-level 3 in CI too); 20 s leaves room for a
+/// loaded CI machine and the unoptimised parsers of the debug profile.
 const WATCHDOG: Duration = Duration::from_secs(20);
 
 fn root() -> PathBuf {
