@@ -30,7 +30,7 @@ use crate::dem::sim::{StepStats, SystemChoice};
 use crate::dem::{SimState, Simulation};
 use crate::io::checkpoint::{CHECKPOINT_FORMAT, Checkpoint, CheckpointEvery, ClockCheckpoint, RecordingCheckpoint, SnapshotsCheckpoint};
 use crate::io::experiment_files::ExperimentFiles;
-use crate::io::run_files::{RunOutputs, RunSummary, claim_run_dir, state_step, write_state};
+use crate::io::run_files::{RunOutputs, RunSummary, refuse_used_run_dir, state_step, write_state};
 use crate::io::scene::{Scene, SceneError};
 use crate::lab::experiment::Experiment;
 
@@ -490,10 +490,11 @@ pub struct DemRun {
 
 impl DemRun {
     /// Builds the simulation of `scene` and creates its outputs in `out`.
-    /// A folder holding another run's outputs is refused ([`claim_run_dir`]: the caller that
-    /// means to replace them removes them first), so two runs' files are never mixed.
+    /// A folder holding another run's outputs is refused ([`refuse_used_run_dir`]: a caller
+    /// that means to replace them clears it first, [`crate::io::run_files::claim_run_dir`]),
+    /// so two runs' files are never mixed.
     pub fn new(scene: &Scene, out: &Path, threads: usize, progress: bool) -> Result<DemRun, RunError> {
-        claim_run_dir(out, false).map_err(RunError::UsedFolder)?;
+        refuse_used_run_dir(out).map_err(RunError::UsedFolder)?;
         let (mut sim, plan) = scene.build_experiment(threads).map_err(RunError::Scene)?;
         // The energy guard checks each output interval against what it was given.
         sim.set_guard_window((scene.output_interval() / sim.state.dt).round() as u64);
@@ -856,7 +857,7 @@ impl DemRun {
         let outputs = RunOutputs::resume(dir, &scene, cp.outputs).map_err(|e| RunError::Resume(format!("{shown}: {e}")))?;
         let experiment = match cp.experiment {
             Some(ec) => {
-                let (files, exp) = ExperimentFiles::resume(dir, ec).map_err(|e| RunError::Resume(format!("{shown}: {e}")))?;
+                let (files, exp) = ExperimentFiles::resume(dir, ec, &sim.state).map_err(|e| RunError::Resume(format!("{shown}: {e}")))?;
                 let reference = files.reference().cloned();
                 Some((DemExperiment(exp), DemExperimentFiles { files: Some(files), reference }))
             }

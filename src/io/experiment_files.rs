@@ -189,11 +189,24 @@ impl ExperimentFiles {
 
     /// Reopens the files of a checkpoint in `dir`: `experiment.csv` is cut to its recorded
     /// length and appended to, and the reference state is read back from its saved file
-    /// (validated). Returns the files and the experiment.
-    pub fn resume(dir: &Path, c: ExperimentCheckpoint) -> Result<(Self, Experiment), String> {
+    /// (validated). The experiment is checked against the state `st` it resumes with
+    /// ([`Experiment::check_against`]). Returns the files and the experiment.
+    pub fn resume(dir: &Path, c: ExperimentCheckpoint, st: &SimState) -> Result<(Self, Experiment), String> {
+        c.experiment.check_against(st)?;
         let csv = CsvStream::resume(dir, &c.csv).map_err(|e| format!("{}: {e}", dir.join(&c.csv.file).display()))?;
         let reference = match c.reference_step {
-            Some(step) => Some(read_state(&state_file(dir, step))?),
+            Some(step) => {
+                let r = read_state(&state_file(dir, step))?;
+                if r.particles.len() != st.particles.len() {
+                    return Err(format!(
+                        "{}: {} grains, the checkpoint's state {}",
+                        state_file(dir, step).display(),
+                        r.particles.len(),
+                        st.particles.len()
+                    ));
+                }
+                Some(r)
+            }
             None => None,
         };
         Ok((Self { dir: dir.into(), csv, curves: c.curves, reference }, c.experiment))

@@ -142,29 +142,56 @@ pub fn previous_run_outputs(dir: &Path) -> io::Result<Vec<PathBuf>> {
 /// ([`previous_run_outputs`]) unless `force`, and with `force` removes them first (and
 /// `states/` if that leaves it empty), so two runs' outputs are never mixed. Other files stay.
 pub fn claim_run_dir(dir: &Path, force: bool) -> Result<(), String> {
-    let shown = |e: io::Error| format!("{}: {e}", dir.display());
-    let found = previous_run_outputs(dir).map_err(shown)?;
+    let found = previous_run_outputs(dir).map_err(|e| format!("{}: {e}", dir.display()))?;
     if found.is_empty() {
         return Ok(());
     }
     if !force {
-        let names: Vec<String> = found.iter().map(|p| p.strip_prefix(dir).unwrap_or(p).display().to_string()).collect();
-        let listed = if names.len() > 6 { format!("{}, … ({} files)", names[..6].join(", "), names.len()) } else { names.join(", ") };
-        let status = std::fs::read_to_string(dir.join("summary.json"))
-            .ok()
-            .and_then(|t| serde_json::from_str::<RunSummary>(&t).ok())
-            .map_or(String::new(), |s| format!(" of a {} run of {}", s.status, s.scene));
-        let resume = if dir.join(CHECKPOINT_FILE).is_file() {
-            format!(", or `shearlab resume {}` to continue that run from its checkpoint", dir.display())
-        } else {
-            String::new()
-        };
-        return Err(format!(
-            "{} holds another run's outputs{status}: {listed}. Give --force to remove them and run there, or choose another --out{resume}",
-            dir.display()
-        ));
+        return Err(used_folder(dir, &found));
     }
-    for f in &found {
+    remove_outputs(dir, &found)
+}
+
+/// Refuses a folder holding an earlier run's outputs other than recordings (a new run's
+/// recording may go there, and the lab keeps its recordings across its runs): what every
+/// run checks before it writes ([`claim_run_dir`] is the caller's way to clear it first).
+pub fn refuse_used_run_dir(dir: &Path) -> Result<(), String> {
+    let found = previous_run_outputs(dir).map_err(|e| format!("{}: {e}", dir.display()))?;
+    let outputs: Vec<PathBuf> = found.into_iter().filter(|f| f.extension().is_none_or(|e| e != "rrd")).collect();
+    if outputs.is_empty() { Ok(()) } else { Err(used_folder(dir, &outputs)) }
+}
+
+/// What a refusal of the used folder `dir` says: the run's status and scene, its files, and
+/// the ways on.
+fn used_folder(dir: &Path, found: &[PathBuf]) -> String {
+    let names: Vec<String> = found.iter().map(|p| p.strip_prefix(dir).unwrap_or(p).display().to_string()).collect();
+    let listed = if names.len() > 6 { format!("{}, … ({} files)", names[..6].join(", "), names.len()) } else { names.join(", ") };
+    let status = std::fs::read_to_string(dir.join("summary.json"))
+        .ok()
+        .and_then(|t| serde_json::from_str::<RunSummary>(&t).ok())
+        .map_or(String::new(), |s| format!(" of a {} run of {}", s.status, s.scene));
+    let resume = if dir.join(CHECKPOINT_FILE).is_file() {
+        format!(", or `shearlab resume {}` to continue that run from its checkpoint", dir.display())
+    } else {
+        String::new()
+    };
+    format!(
+        "{} holds another run's outputs{status}: {listed}. Give --force to remove them and run there, or choose another --out{resume}",
+        dir.display()
+    )
+}
+
+/// Readies the lab's own folder for its next run (Load, Reset): the previous run's outputs
+/// are removed, so two runs' files never mix, except its recordings (`*.rrd`), which the
+/// user made on purpose and which are named per recording.
+pub fn clear_lab_run_dir(dir: &Path) -> Result<(), String> {
+    let found = previous_run_outputs(dir).map_err(|e| format!("{}: {e}", dir.display()))?;
+    let outputs: Vec<PathBuf> = found.into_iter().filter(|f| f.extension().is_none_or(|e| e != "rrd")).collect();
+    remove_outputs(dir, &outputs)
+}
+
+fn remove_outputs(dir: &Path, found: &[PathBuf]) -> Result<(), String> {
+    for f in found {
         std::fs::remove_file(f).map_err(|e| format!("{}: {e}", f.display()))?;
     }
     let states = dir.join("states");

@@ -295,6 +295,39 @@ pub struct Experiment {
 }
 
 impl Experiment {
+    /// Checks an experiment read back from a checkpoint against the state it resumes with:
+    /// every index in range and every per-grain list as long as the state's, so that no later
+    /// step can fail on a damaged file. Errors name the field.
+    pub fn check_against(&self, st: &SimState) -> Result<(), String> {
+        let n = st.particles.len();
+        if self.current > self.plan.stages.len() {
+            return Err(format!("experiment.current: stage {} of {}", self.current, self.plan.stages.len()));
+        }
+        if self.plan.specimen_material as usize >= st.materials.len() {
+            return Err(format!("experiment.plan.specimen_material: {} of {} materials", self.plan.specimen_material, st.materials.len()));
+        }
+        if let Some(l) = &self.load {
+            if let Some(&i) = l.top.iter().chain(&l.bottom).find(|&&i| i >= n) {
+                return Err(format!("experiment.load: grain {i} of {n}"));
+            }
+            if l.rotation0.len() != n {
+                return Err(format!("experiment.load.rotation0: {} rotations for {n} grains", l.rotation0.len()));
+            }
+            if !(l.rate.is_finite() && l.rate != 0.0 && l.h0.is_finite()) {
+                return Err(format!("experiment.load: rate {} 1/s, height {} m", l.rate, l.h0));
+            }
+        }
+        if !(self.members.is_empty() || self.members.len() == n) {
+            return Err(format!("experiment.members: {} flags for {n} grains", self.members.len()));
+        }
+        if let Some(saved) = &self.saved_materials {
+            let mut probe = st.clone();
+            probe.materials = saved.clone();
+            crate::dem::sim::validate_state(&probe).map_err(|e| format!("experiment.saved_materials: {e}"))?;
+        }
+        Ok(())
+    }
+
     /// Starts `plan` on `sim` (the first stage begins now).
     pub fn start(plan: ExperimentPlan, sim: &mut Simulation) -> Self {
         let d50 = crate::analysis::homogenisation::d50(&sim.state);

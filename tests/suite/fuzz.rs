@@ -675,3 +675,80 @@ fn mutated_run_folder_files_grading_curves_and_recordings_never_panic_or_hang() 
     eprintln!("fuzz recordings: damaged files decoded without an error, by kind: {accepted:?}");
     t.assert_clean("recordings");
 }
+
+/// A run folder with a checkpoint: `tests/scenes/cylinder_200.ron` stopped by its interrupt flag
+/// in the loading stage (after step 300 of 765), as Ctrl-C stops a run.
+fn interrupted_run_folder() -> PathBuf {
+    use shearlab::app::runner::{DemControl, DemStatus, checkpoint_every, finish_plugins, headless_app};
+    use shearlab::io::checkpoint::CheckpointEvery;
+    let scene = Scene::load(&root().join("tests/scenes/cylinder_200.ron")).unwrap();
+    let dir = out_dir("checkpoint_seed");
+    let mut app = headless_app(&scene, &dir, 1, false).unwrap();
+    checkpoint_every(&mut app, Some(CheckpointEvery::Steps(200)));
+    shearlab::app::runner::save_states(&mut app, &dir, 2);
+    let flag: &'static std::sync::atomic::AtomicBool = Box::leak(Box::new(std::sync::atomic::AtomicBool::new(false)));
+    app.world_mut().resource_mut::<DemControl>().interrupt = Some(flag);
+    finish_plugins(&mut app);
+    while !app.world().resource::<DemStatus>().finished {
+        app.update();
+        if app.world().resource::<DemStatus>().step > 300 {
+            flag.store(true, std::sync::atomic::Ordering::SeqCst);
+        }
+    }
+    let status = app.world().resource::<DemStatus>();
+    assert!(status.interrupted.is_some(), "the seed run was not interrupted: {:?}", status.error);
+    dir
+}
+
+fn copy_folder(from: &Path, to: &Path) {
+    for e in std::fs::read_dir(from).unwrap() {
+        let e = e.unwrap();
+        if e.file_type().unwrap().is_dir() {
+            std::fs::create_dir_all(to.join(e.file_name())).unwrap();
+            copy_folder(&e.path(), &to.join(e.file_name()));
+        } else {
+            std::fs::copy(e.path(), to.join(e.file_name())).unwrap();
+        }
+    }
+}
+
+#[test]
+fn mutated_checkpoints_are_refused_or_resumed_never_a_panic_or_a_hang() {
+    // `shearlab resume` reads checkpoint.json, the streams it names and the reference state:
+    // a mutated checkpoint must be refused, or resume and run to its end (completed or failed
+    // with a message), never panic or hang.
+    let seed = interrupted_run_folder();
+    let good: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(seed.join("checkpoint.json")).unwrap()).unwrap();
+    let mut t = Tally::default();
+    let mut rng = Rng::new(11);
+    let cases = budget(60);
+    let mut completed = 0;
+    for case in 0..cases {
+        let dir = out_dir(&format!("checkpoint_{case:04}"));
+        copy_folder(&seed, &dir);
+        let (text, what) =
+            if case == 0 { (serde_json::to_string(&good).unwrap(), "unchanged".to_string()) } else { mutate_state(&mut rng, &good) };
+        std::fs::write(dir.join("checkpoint.json"), &text).unwrap();
+        let d = dir.clone();
+        let outcome = guarded(move || -> Result<(), String> {
+            let (app, _) = shearlab::app::runner::resume_app(&d, None, false).map_err(|e| e.to_string())?;
+            let s = shearlab::app::runner::run_to_end(app, &d).map_err(|e| e.to_string())?;
+            match s.error {
+                Some(e) => Err(e),
+                None => Ok(()),
+            }
+        });
+        if case == 0 {
+            assert!(matches!(outcome, Ok(Ok(()))), "the unchanged checkpoint does not resume: {outcome:?}");
+        }
+        completed += usize::from(matches!(outcome, Ok(Ok(()))));
+        let keep = outcome.is_err();
+        tally(&mut t, &format!("case {case}: {what}"), &dir.join("checkpoint.json"), outcome);
+        if !keep {
+            let _ = std::fs::remove_dir_all(&dir);
+        }
+    }
+    eprintln!("fuzz checkpoints: {completed} resumed to completion");
+    t.assert_clean("checkpoints");
+    assert!(t.refused > cases / 3, "only {} of {cases} mutants refused", t.refused);
+}

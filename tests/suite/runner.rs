@@ -643,3 +643,16 @@ fn runs_that_overlap_too_far_stop_with_the_grain_and_a_hint() {
         assert!(err.contains("time step") && err.contains("too large for the impact speed"), "{file}: {err}");
     }
 }
+
+#[test]
+fn a_library_run_into_a_used_folder_is_refused_and_runs_once_cleared() {
+    // Not only the CLI: every run (`DemRun::new`, hence `run_scene`, `headless_app`, the lab)
+    // refuses a folder holding another run's outputs, so two runs' files never mix.
+    let scene = Scene::load(&root().join("scenes/fig4_5_normal.ron")).unwrap();
+    let out = out_dir("used-folder-library");
+    assert_eq!(run_scene(&scene, &out, 1, false).unwrap().status, "completed");
+    let err = run_scene(&scene, &out, 1, false).map(|s| s.status).unwrap_err().to_string();
+    assert!(err.contains("holds another run's outputs") && err.contains("summary.json"), "{err}");
+    shearlab::io::run_files::claim_run_dir(&out, true).unwrap();
+    assert_eq!(run_scene(&scene, &out, 1, false).unwrap().status, "completed");
+}

@@ -349,11 +349,12 @@ pub fn run_dir(out_root: &Path, scene: &Path) -> PathBuf {
 
 /// Builds the run of `scene` for the lab (paused, no exit at the end). The lab's folder for
 /// the scene is its own: a new run there (Load, Reset) first removes the previous run's
-/// outputs ([`crate::io::run_files::claim_run_dir`] with force), so two runs' files are never mixed.
+/// outputs but its recordings ([`crate::io::run_files::clear_lab_run_dir`]), so two runs'
+/// files are never mixed.
 fn lab_run(scene_path: &Path, out_root: &Path, threads: usize) -> Result<DemRun, String> {
     let scene = Scene::load(scene_path).map_err(|e| e.to_string())?;
     let out = run_dir(out_root, scene_path);
-    crate::io::run_files::claim_run_dir(&out, true)?;
+    crate::io::run_files::clear_lab_run_dir(&out)?;
     DemRun::new(&scene, &out, threads, false).map_err(|e| e.to_string())
 }
 
