@@ -210,15 +210,46 @@ impl Checkpoint {
         if c.format != CHECKPOINT_FORMAT {
             return Err(format!("{}: format: {} (this shearlab reads format {CHECKPOINT_FORMAT})", path.display(), c.format));
         }
-        if c.outputs
-            .streams
-            .iter()
-            .chain(c.experiment.iter().map(|e| &e.csv))
-            .any(|s| s.file.contains(['/', '\\']) || s.file.starts_with('.'))
-        {
-            return Err(format!("{}: outputs.streams: a stream outside the run folder", path.display()));
-        }
+        c.check().map_err(|e| format!("{}: {e}", path.display()))?;
         Ok(c)
+    }
+
+    /// What [`Checkpoint::read`] checks beyond the format: values the runner's loops and
+    /// indices depend on (the state itself is checked by [`crate::dem::Simulation::resume`],
+    /// the experiment by [`Experiment::check_against`]). Errors name the field.
+    fn check(&self) -> Result<(), String> {
+        let streams = self.outputs.streams.iter().chain(self.experiment.iter().map(|e| &e.csv));
+        if let Some(s) = streams.into_iter().find(|s| s.file.contains(['/', '\\']) || s.file.starts_with('.')) {
+            return Err(format!("outputs.streams: {} lies outside the run folder", s.file));
+        }
+        let k = &self.clock;
+        if !(k.output_interval.is_finite() && k.output_interval > 0.0) {
+            return Err(format!("clock.output_interval: {} s must be positive and finite", k.output_interval));
+        }
+        if !(k.end_time.is_finite() && k.next_output.is_finite()) {
+            return Err(format!("clock: end {} s and next output {} s must be finite", k.end_time, k.next_output));
+        }
+        if k.auto_step.is_some_and(|a| !(a > 0.0 && a <= 1.0)) {
+            return Err(format!("clock.auto_step: {:?} must lie in (0, 1]", k.auto_step));
+        }
+        match self.every {
+            Some(CheckpointEvery::Seconds(t)) if !(t.is_finite() && t > 0.0) => {
+                return Err(format!("every: {t} s must be positive and finite"));
+            }
+            Some(CheckpointEvery::Steps(0)) => return Err("every: 0 steps".into()),
+            _ => {}
+        }
+        if !self.next_due.is_finite() {
+            return Err(format!("next_due: {}", self.next_due));
+        }
+        let n = self.state.particles.len();
+        if let Some(&i) = self.outputs.traced.iter().find(|&&i| i >= n) {
+            return Err(format!("outputs.traced: grain {i} of {n}"));
+        }
+        if !(1..=crate::dem::sim::MAX_THREADS).contains(&self.threads) {
+            return Err(format!("threads: {}", self.threads));
+        }
+        Ok(())
     }
 }
 

@@ -749,6 +749,31 @@ fn mutated_checkpoints_are_refused_or_resumed_never_a_panic_or_a_hang() {
         }
     }
     eprintln!("fuzz checkpoints: {completed} resumed to completion");
+    // Whole numbers where the runner indexes or loops: the random mutants above put floats
+    // there, which the parser refuses before any check. Each must be refused, naming its field.
+    let n = good["state"]["particles"]["radius"].as_array().unwrap().len();
+    for (at, value, field) in [
+        ("/experiment/experiment/current", serde_json::json!(99), "experiment.current"),
+        ("/experiment/experiment/load/top/0", serde_json::json!(n + 5), "experiment.load"),
+        ("/experiment/experiment/load/rotation0", serde_json::json!([]), "experiment.load.rotation0"),
+        ("/experiment/experiment/members", serde_json::json!([true]), "experiment.members"),
+        ("/experiment/experiment/plan/specimen_material", serde_json::json!(7), "specimen_material"),
+        ("/clock/output_interval", serde_json::json!(0.0), "clock.output_interval"),
+        ("/every", serde_json::json!({"Steps": 0}), "every"),
+        ("/outputs/traced", serde_json::json!([n]), "outputs.traced"),
+    ] {
+        let mut v = good.clone();
+        *v.pointer_mut(at).unwrap_or_else(|| panic!("the seed checkpoint has no {at}")) = value;
+        let dir = out_dir("checkpoint_targeted");
+        copy_folder(&seed, &dir);
+        std::fs::write(dir.join("checkpoint.json"), serde_json::to_string(&v).unwrap()).unwrap();
+        let d = dir.clone();
+        let outcome = guarded(move || shearlab::app::runner::resume_app(&d, None, false).map(|_| ()).map_err(|e| e.to_string()));
+        match outcome {
+            Ok(Err(e)) => assert!(e.contains(field), "{at}: the error does not name {field}: {e}"),
+            other => panic!("{at}: not refused: {other:?}"),
+        }
+    }
     t.assert_clean("checkpoints");
     assert!(t.refused > cases / 3, "only {} of {cases} mutants refused", t.refused);
 }
