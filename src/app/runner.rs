@@ -759,7 +759,16 @@ fn write_checkpoint(
     let Some(mut cp) = cp else { return };
     let sim = &sim.0;
     let st = &sim.state;
-    if status.finished || rec.outputs.is_none() || status.error.is_some() || cp.last_step == Some(st.step) {
+    if status.finished || rec.outputs.is_none() || status.error.is_some() {
+        return;
+    }
+    if cp.last_step == Some(st.step) {
+        // The checkpoint on disk is this step's (written at the end of the last tick, or the
+        // one this run resumed from), and nothing was written since: an interrupt that came
+        // before the next step needs no other.
+        if status.interrupt_pending {
+            status.interrupted = Some(interrupted_message(st, &rec.dir));
+        }
         return;
     }
     let at_row = clock.last_output_step == Some(st.step) && !clock.at_end(sim);
@@ -805,18 +814,18 @@ fn write_checkpoint(
         Ok(_) => {
             cp.written += 1;
             if status.interrupt_pending {
-                status.interrupted = Some(format!(
-                    "interrupted at step {} (t = {:e} s); checkpoint written: continue with `shearlab resume {}`",
-                    st.step,
-                    st.time,
-                    rec.dir.display()
-                ));
+                status.interrupted = Some(interrupted_message(st, &rec.dir));
             }
         }
         Err(e) => {
             status.error.get_or_insert(format!("writing the checkpoint at step {}: {e}", st.step));
         }
     }
+}
+
+/// What an interrupted run's summary says: where it stopped and how to go on.
+fn interrupted_message(st: &SimState, dir: &Path) -> String {
+    format!("interrupted at step {} (t = {:e} s); checkpoint written: continue with `shearlab resume {}`", st.step, st.time, dir.display())
 }
 
 /// What a resumed run keeps beside the app: the scene, and the recording's cursor (the

@@ -161,3 +161,37 @@ fn a_killed_and_an_interrupted_run_resume_to_the_uninterrupted_run_byte_for_byte
     let r = shearlab().arg("resume").arg(&stopped).output().unwrap();
     assert!(!r.status.success() && String::from_utf8_lossy(&r.stderr).contains("checkpoint"), "{}", String::from_utf8_lossy(&r.stderr));
 }
+
+#[test]
+fn an_interrupt_just_after_a_checkpoint_ends_the_run_on_that_checkpoint() {
+    // The interrupt is seen before the first step of the tick after a periodic checkpoint: the
+    // state is the checkpoint's, so no new one is written, and the run must still end (it
+    // waited for a checkpoint that never came, for ever, before the fix). Then it resumes to
+    // its end.
+    use shearlab::app::runner::{Checkpointing, DemControl, DemStatus, checkpoint_every, finish_plugins, headless_app};
+    use shearlab::io::checkpoint::CheckpointEvery;
+    let scene = shearlab::io::scene::Scene::load(&root().join("tests/scenes/cylinder_200.ron")).unwrap();
+    let out = out_dir("resume-interrupt-at-checkpoint");
+    let mut app = headless_app(&scene, &out, 1, false).unwrap();
+    checkpoint_every(&mut app, Some(CheckpointEvery::Steps(200)));
+    let flag: &'static std::sync::atomic::AtomicBool = Box::leak(Box::new(std::sync::atomic::AtomicBool::new(false)));
+    app.world_mut().resource_mut::<DemControl>().interrupt = Some(flag);
+    finish_plugins(&mut app);
+    while app.world().resource::<Checkpointing>().written < 2 {
+        assert!(!app.world().resource::<DemStatus>().finished, "the run ended before its second checkpoint");
+        app.update();
+    }
+    let at = app.world().resource::<DemStatus>().step;
+    flag.store(true, std::sync::atomic::Ordering::SeqCst);
+    for _ in 0..10 {
+        app.update();
+    }
+    let status = app.world().resource::<DemStatus>();
+    assert!(status.finished, "the interrupted run did not end within 10 ticks");
+    assert_eq!(status.step, at, "the run stepped after the interrupt");
+    assert_eq!(status.summary.as_ref().unwrap().status, "interrupted");
+    assert_eq!(app.world().resource::<Checkpointing>().written, 2, "a second checkpoint of the same step");
+    let (app, _) = shearlab::app::runner::resume_app(&out, None, false).unwrap();
+    let s = shearlab::app::runner::run_to_end(app, &out).unwrap();
+    assert_eq!(s.status, "completed", "{:?}", s.error);
+}
