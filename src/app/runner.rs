@@ -28,7 +28,9 @@ use indicatif::{ProgressBar, ProgressStyle};
 
 use crate::dem::sim::{StepStats, SystemChoice};
 use crate::dem::{SimState, Simulation};
-use crate::io::checkpoint::{CHECKPOINT_FORMAT, Checkpoint, CheckpointEvery, ClockCheckpoint, RecordingCheckpoint, SnapshotsCheckpoint};
+use crate::io::checkpoint::{
+    CHECKPOINT_FORMAT, Checkpoint, CheckpointEvery, ClockCheckpoint, RecordingCheckpoint, SnapshotsCheckpoint, find_stream,
+};
 use crate::io::experiment_files::ExperimentFiles;
 use crate::io::run_files::{RunOutputs, RunSummary, refuse_used_run_dir, state_step, write_state};
 use crate::io::scene::{Scene, SceneError};
@@ -863,11 +865,20 @@ impl DemRun {
         if scene.file.stages.is_empty() == cp.experiment.is_some() {
             return Err(RunError::Resume(format!("{shown}: experiment: the checkpoint's experiment does not match the scene's stages")));
         }
-        let outputs = RunOutputs::resume(dir, &scene, cp.outputs).map_err(|e| RunError::Resume(format!("{shown}: {e}")))?;
+        // Everything is checked before the first stream is cut: a resume that fails leaves the
+        // folder as the interrupted run left it.
+        let resumed_err = |e: String| RunError::Resume(format!("{shown}: {e}"));
+        let reference = match &cp.experiment {
+            Some(ec) => ExperimentFiles::resumable(dir, ec, &sim.state).map_err(resumed_err)?,
+            None => None,
+        };
+        for mark in cp.outputs.streams.iter().chain(cp.experiment.iter().map(|e| &e.csv)) {
+            find_stream(dir, mark).map_err(|e| resumed_err(e.to_string()))?;
+        }
+        let outputs = RunOutputs::resume(dir, &scene, cp.outputs).map_err(|e| resumed_err(e.to_string()))?;
         let experiment = match cp.experiment {
             Some(ec) => {
-                let (files, exp) = ExperimentFiles::resume(dir, ec, &sim.state).map_err(|e| RunError::Resume(format!("{shown}: {e}")))?;
-                let reference = files.reference().cloned();
+                let (files, exp) = ExperimentFiles::resume(dir, ec, reference.clone()).map_err(resumed_err)?;
                 Some((DemExperiment(exp), DemExperimentFiles { files: Some(files), reference }))
             }
             None => None,

@@ -253,28 +253,41 @@ impl Checkpoint {
     }
 }
 
-/// Readies the stream `dir/<mark.file>` for appending at `mark.bytes`: the file is found under
-/// its `.partial` name (a run that was killed) or its final name (a run that stopped cleanly
-/// and renamed it), moved to the `.partial` name and cut to the recorded length. A file
-/// shorter than that, or missing, is an error: rows the checkpoint counts on are gone.
-pub fn reopen_stream(dir: &Path, mark: &StreamMark) -> io::Result<(PathBuf, std::fs::File)> {
+/// The file of the stream `dir/<mark.file>`: its `.partial` name (a run that was killed) or
+/// its final name (a run that stopped cleanly and renamed it), holding at least the recorded
+/// length. Missing or shorter is an error: rows the checkpoint counts on are gone. Changes
+/// nothing, so a resume can check every stream before it cuts any.
+pub fn find_stream(dir: &Path, mark: &StreamMark) -> io::Result<PathBuf> {
     let path = dir.join(&mark.file);
     let partial = partial_name(&path);
-    if !partial.exists() {
-        if !path.exists() {
-            return Err(io::Error::new(io::ErrorKind::NotFound, format!("{}: the stream to resume is missing", path.display())));
-        }
-        std::fs::rename(&path, &partial)?;
-    }
-    let file = OpenOptions::new().read(true).write(true).open(&partial)?;
-    let len = file.metadata()?.len();
+    let found = if partial.exists() {
+        partial
+    } else if path.exists() {
+        path
+    } else {
+        return Err(io::Error::new(io::ErrorKind::NotFound, format!("{}: the stream to resume is missing", path.display())));
+    };
+    let len = std::fs::metadata(&found)?.len();
     if len < mark.bytes {
         return Err(io::Error::other(format!(
             "{}: {len} bytes, shorter than the checkpoint's {} bytes: rows the checkpoint counts on are gone",
-            partial.display(),
+            found.display(),
             mark.bytes
         )));
     }
+    Ok(found)
+}
+
+/// Readies the stream `dir/<mark.file>` for appending at `mark.bytes`: the file
+/// ([`find_stream`]) is moved to its `.partial` name and cut to the recorded length. Returns
+/// the stream's final name and the file, open for appending.
+pub fn reopen_stream(dir: &Path, mark: &StreamMark) -> io::Result<(PathBuf, std::fs::File)> {
+    let path = dir.join(&mark.file);
+    let partial = partial_name(&path);
+    if find_stream(dir, mark)? != partial {
+        std::fs::rename(&path, &partial)?;
+    }
+    let file = OpenOptions::new().write(true).open(&partial)?;
     file.set_len(mark.bytes)?;
     file.sync_all()?;
     drop(file);

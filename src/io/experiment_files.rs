@@ -187,34 +187,30 @@ impl ExperimentFiles {
         })
     }
 
-    /// Reopens the files of a checkpoint in `dir`: `experiment.csv` is cut to its recorded
-    /// length and appended to, and the reference state is read back from its saved file
-    /// (validated). The experiment is checked against the state `st` it resumes with
-    /// ([`Experiment::check_against`]). Returns the files and the experiment.
-    pub fn resume(dir: &Path, c: ExperimentCheckpoint, st: &SimState) -> Result<(Self, Experiment), String> {
+    /// Checks the experiment of a checkpoint against the state `st` it resumes with
+    /// ([`Experiment::check_against`]) and reads its reference state back from its saved file
+    /// (validated, of `st`'s grains). Changes nothing.
+    pub fn resumable(dir: &Path, c: &ExperimentCheckpoint, st: &SimState) -> Result<Option<SimState>, String> {
         c.experiment.check_against(st)?;
-        let csv = CsvStream::resume(dir, &c.csv).map_err(|e| format!("{}: {e}", dir.join(&c.csv.file).display()))?;
-        let reference = match c.reference_step {
-            Some(step) => {
-                let r = read_state(&state_file(dir, step))?;
-                if r.particles.len() != st.particles.len() {
-                    return Err(format!(
-                        "{}: {} grains, the checkpoint's state {}",
-                        state_file(dir, step).display(),
-                        r.particles.len(),
-                        st.particles.len()
-                    ));
-                }
-                Some(r)
-            }
-            None => None,
-        };
-        Ok((Self { dir: dir.into(), csv, curves: c.curves, reference }, c.experiment))
+        let Some(step) = c.reference_step else { return Ok(None) };
+        let r = read_state(&state_file(dir, step))?;
+        if r.particles.len() != st.particles.len() {
+            return Err(format!(
+                "{}: {} grains, the checkpoint's state {}",
+                state_file(dir, step).display(),
+                r.particles.len(),
+                st.particles.len()
+            ));
+        }
+        Ok(Some(r))
     }
 
-    /// The reference state, once loading began.
-    pub fn reference(&self) -> Option<&SimState> {
-        self.reference.as_ref()
+    /// Reopens the files of a checkpoint in `dir`, with the reference state that
+    /// [`Self::resumable`] read: `experiment.csv` is cut to its recorded length and appended
+    /// to. Returns the files and the experiment.
+    pub fn resume(dir: &Path, c: ExperimentCheckpoint, reference: Option<SimState>) -> Result<(Self, Experiment), String> {
+        let csv = CsvStream::resume(dir, &c.csv).map_err(|e| format!("{}: {e}", dir.join(&c.csv.file).display()))?;
+        Ok((Self { dir: dir.into(), csv, curves: c.curves, reference }, c.experiment))
     }
 
     /// Appends one row to `experiment.csv`.

@@ -409,15 +409,19 @@ impl RunOutputs {
     }
 
     /// Reopens the writers of a checkpoint in `dir`: each stream is cut to its recorded
-    /// length and appended to ([`CsvStream::resume`]). The scene must be the checkpoint's.
+    /// length and appended to ([`CsvStream::resume`]). The scene must be the checkpoint's; the
+    /// caller checks the streams first ([`crate::io::checkpoint::find_stream`]), so a resume
+    /// that fails cuts nothing.
     pub fn resume(dir: &Path, scene: &Scene, c: OutputsCheckpoint) -> io::Result<Self> {
         let stream = |name: &str| -> io::Result<Option<CsvStream>> {
             c.streams.iter().find(|m| m.file == name).map(|m| CsvStream::resume(dir, m)).transpose()
         };
-        let missing = |name: &str| io::Error::other(format!("{}: the checkpoint lists no {name}", dir.join(CHECKPOINT_FILE).display()));
-        let trace = stream("trace.csv")?;
-        let contacts = stream("contacts.csv")?;
-        if trace.is_some() != !scene.traced().is_empty() || contacts.is_some() != !scene.file.contact_traces.is_empty() {
+        // Every check before the first stream is cut.
+        let listed = |name: &str| c.streams.iter().any(|m| m.file == name);
+        if !listed("timeseries.csv") {
+            return Err(io::Error::other(format!("{}: the checkpoint lists no timeseries.csv", dir.join(CHECKPOINT_FILE).display())));
+        }
+        if listed("trace.csv") != !scene.traced().is_empty() || listed("contacts.csv") != !scene.file.contact_traces.is_empty() {
             return Err(io::Error::other("the checkpoint's streams are not the scene's traces"));
         }
         if c.contact_rows.len() != scene.file.contact_traces.len() {
@@ -425,9 +429,9 @@ impl RunOutputs {
         }
         Ok(Self {
             dir: dir.into(),
-            timeseries: stream("timeseries.csv")?.ok_or_else(|| missing("timeseries.csv"))?,
-            trace,
-            contacts,
+            timeseries: stream("timeseries.csv")?.expect("listed, checked above"),
+            trace: stream("trace.csv")?,
+            contacts: stream("contacts.csv")?,
             traced: c.traced,
             contact_rows: c.contact_rows,
             critical: c.critical,

@@ -773,6 +773,10 @@ fn mutated_checkpoints_are_refused_or_resumed_never_a_panic_or_a_hang() {
             Ok(Err(e)) => assert!(e.contains(field), "{at}: the error does not name {field}: {e}"),
             other => panic!("{at}: not refused: {other:?}"),
         }
+        // A refused resume leaves the folder as the interrupted run left it: no stream cut.
+        for f in ["timeseries.csv", "experiment.csv"] {
+            assert!(std::fs::read(dir.join(f)).ok() == std::fs::read(seed.join(f)).ok(), "{at}: the refused resume changed {f}");
+        }
     }
     t.assert_clean("checkpoints");
     assert!(t.refused > cases / 3, "only {} of {cases} mutants refused", t.refused);
