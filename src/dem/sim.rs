@@ -755,13 +755,7 @@ impl Simulation {
     /// Validates `state`, mixes the materials, checks the time step against the critical step
     /// and evaluates the initial forces. `threads` = 1 runs on the calling thread.
     pub fn new(state: SimState, threads: usize) -> Result<Self, SimError> {
-        if !(1..=MAX_THREADS).contains(&threads) {
-            return Err(SimError::Invalid(format!("threads: {threads} must lie in 1..={MAX_THREADS}")));
-        }
-        validate_state(&state)?;
-        let table = PairTable::build(&state.materials);
-        refuse_rigid_particles(&state)?;
-        check_time_step(&state, &table)?;
+        let table = admit(&state, threads)?;
         let mut sim = Simulation::new_unstarted(state, table, threads)?;
         sim.rebuild_neighbours()?;
         sim.ws.v_end.clone_from(&sim.state.particles.velocity);
@@ -852,10 +846,7 @@ impl Simulation {
     /// follow equal those of the uninterrupted run bit for bit, on any thread count. The state
     /// is validated ([`validate_state`]) and the checkpoint checked against it.
     pub fn resume(state: SimState, checkpoint: SimCheckpoint, threads: usize) -> Result<Self, SimError> {
-        if !(1..=MAX_THREADS).contains(&threads) {
-            return Err(SimError::Invalid(format!("threads: {threads} must lie in 1..={MAX_THREADS}")));
-        }
-        validate_state(&state)?;
+        let table = admit(&state, threads)?;
         let c = checkpoint;
         let n = state.particles.len();
         let bad = |s: String| Err(SimError::Invalid(format!("checkpoint: {s}")));
@@ -886,21 +877,11 @@ impl Simulation {
         if c.window_step > state.step {
             return bad(format!("guard window starts at step {} after the state's step {}", c.window_step, state.step));
         }
-        let table = PairTable::build(&state.materials);
-        refuse_rigid_particles(&state)?;
-        check_time_step(&state, &table)?;
         for pc in &state.pairs {
-            let (a, b) = (state.particles.material[pc.i as usize], state.particles.material[pc.j as usize]);
-            table.check(a, b).map_err(|source| SimError::NoContactLaw { a: pc.i as usize, b: pc.j as usize, step: state.step, source })?;
+            pair_law(&table, &state, pc.i as usize, pc.j as usize)?;
         }
         for wc in &state.wall_contacts {
-            let (g, w) = (wc.grain as usize, wc.wall as usize);
-            table.check(state.particles.material[g], state.walls[w].material).map_err(|source| SimError::NoWallLaw {
-                grain: g,
-                wall: state.walls[w].name.clone(),
-                step: state.step,
-                source,
-            })?;
+            wall_law(&table, &state, wc.grain as usize, wc.wall as usize)?;
         }
         let mut sim = Simulation::new_unstarted(state, table, threads)?;
         let ws = &mut sim.ws;
@@ -1256,12 +1237,7 @@ impl Simulation {
             });
         }
         for &(i, j) in &candidates {
-            ws.table.check(p.material[i as usize], p.material[j as usize]).map_err(|source| SimError::NoContactLaw {
-                a: i as usize,
-                b: j as usize,
-                step: st.step,
-                source,
-            })?;
+            pair_law(&ws.table, st, i as usize, j as usize)?;
         }
         let old = std::mem::take(&mut st.pairs);
         let mut o = old.iter().peekable();
@@ -1286,12 +1262,7 @@ impl Simulation {
                 if ws.colliders.query(k, &p.position[g], p.radius[g], st.skin).is_none() {
                     continue;
                 }
-                ws.table.check(p.material[g], st.walls[k].material).map_err(|source| SimError::NoWallLaw {
-                    grain: g,
-                    wall: st.walls[k].name.clone(),
-                    step: st.step,
-                    source,
-                })?;
+                wall_law(&ws.table, st, g, k)?;
                 let key = (g as u32, k as u16);
                 while o.peek().is_some_and(|c| (c.grain, c.wall) < key) {
                     o.next();
@@ -1783,6 +1754,37 @@ fn index_lists(st: &SimState, ws: &mut Workspace) {
         ws.wall_start[a + 1] += ws.wall_start[a];
     }
     ws.wall_out.resize(st.wall_contacts.len(), JOut::default());
+}
+
+/// What [`Simulation::new`] and [`Simulation::resume`] check of a state before they build
+/// on it: the thread count, the state itself ([`validate_state`]), no rigid grain, and the
+/// time step against the critical step. Returns the mixed pair laws.
+fn admit(state: &SimState, threads: usize) -> Result<PairTable, SimError> {
+    if !(1..=MAX_THREADS).contains(&threads) {
+        return Err(SimError::Invalid(format!("threads: {threads} must lie in 1..={MAX_THREADS}")));
+    }
+    validate_state(state)?;
+    let table = PairTable::build(&state.materials);
+    refuse_rigid_particles(state)?;
+    check_time_step(state, &table)?;
+    Ok(table)
+}
+
+/// Refuses a listed grain pair (i, j) whose materials have no contact law in `table`.
+fn pair_law(table: &PairTable, st: &SimState, i: usize, j: usize) -> Result<(), SimError> {
+    let m = &st.particles.material;
+    table.check(m[i], m[j]).map_err(|source| SimError::NoContactLaw { a: i, b: j, step: st.step, source })
+}
+
+/// Refuses a listed grain–wall pair whose materials have no contact law in `table`.
+fn wall_law(table: &PairTable, st: &SimState, grain: usize, wall: usize) -> Result<(), SimError> {
+    let w = &st.walls[wall];
+    table.check(st.particles.material[grain], w.material).map_err(|source| SimError::NoWallLaw {
+        grain,
+        wall: w.name.clone(),
+        step: st.step,
+        source,
+    })
 }
 
 /// Refuses a grain of a rigid material (only walls may be rigid).

@@ -168,7 +168,7 @@ pub struct Checkpoint {
     pub threads: usize,
     /// Wall-clock seconds the run had taken.
     pub wall_seconds: f64,
-    /// Why this checkpoint was written: `interval` or the signal's name.
+    /// Why this checkpoint was written: `interval` (`--checkpoint-every`) or `interrupt` (a signal).
     pub reason: String,
     pub state: SimState,
     pub sim: SimCheckpoint,

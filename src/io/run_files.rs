@@ -67,8 +67,16 @@ pub fn write_state(dir: &Path, st: &SimState) -> io::Result<PathBuf> {
 /// that parses may still be one no simulation or analysis can use. Errors name the file.
 pub fn read_state(path: &Path) -> Result<SimState, String> {
     let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
-    let state: SimState = serde_json::from_str(&text).map_err(|e| format!("{}: not a shearlab state: {e}", path.display()))?;
-    crate::dem::sim::validate_state(&state).map_err(|e| format!("{}: not a valid state: {e}", path.display()))?;
+    parse_state(&text).map_err(|e| format!("{}: {e}", path.display()))
+}
+
+/// A saved state's text parsed and validated ([`read_state`] without the file); the error
+/// says which of the two failed.
+pub fn parse_state(text: &str) -> Result<SimState, String> {
+    let state: SimState = serde_json::from_str(text).map_err(|e| format!("not a shearlab state: {e}"))?;
+    // A state that parses may still be one no analysis can read (issue #16: a radius array one
+    // short panicked `homogenise` and `band`).
+    crate::dem::sim::validate_state(&state).map_err(|e| format!("not a valid state: {e}"))?;
     Ok(state)
 }
 
@@ -156,9 +164,14 @@ pub fn claim_run_dir(dir: &Path, force: bool) -> Result<(), String> {
 /// recording may go there, and the lab keeps its recordings across its runs): what every
 /// run checks before it writes ([`claim_run_dir`] is the caller's way to clear it first).
 pub fn refuse_used_run_dir(dir: &Path) -> Result<(), String> {
-    let found = previous_run_outputs(dir).map_err(|e| format!("{}: {e}", dir.display()))?;
-    let outputs: Vec<PathBuf> = found.into_iter().filter(|f| f.extension().is_none_or(|e| e != "rrd")).collect();
+    let outputs = outputs_but_recordings(dir)?;
     if outputs.is_empty() { Ok(()) } else { Err(used_folder(dir, &outputs)) }
+}
+
+/// [`previous_run_outputs`] less the recordings (`*.rrd`).
+fn outputs_but_recordings(dir: &Path) -> Result<Vec<PathBuf>, String> {
+    let found = previous_run_outputs(dir).map_err(|e| format!("{}: {e}", dir.display()))?;
+    Ok(found.into_iter().filter(|f| f.extension().is_none_or(|e| e != "rrd")).collect())
 }
 
 /// What a refusal of the used folder `dir` says: the run's status and scene, its files, and
@@ -185,9 +198,7 @@ fn used_folder(dir: &Path, found: &[PathBuf]) -> String {
 /// are removed, so two runs' files never mix, except its recordings (`*.rrd`), which the
 /// user made on purpose and which are named per recording.
 pub fn clear_lab_run_dir(dir: &Path) -> Result<(), String> {
-    let found = previous_run_outputs(dir).map_err(|e| format!("{}: {e}", dir.display()))?;
-    let outputs: Vec<PathBuf> = found.into_iter().filter(|f| f.extension().is_none_or(|e| e != "rrd")).collect();
-    remove_outputs(dir, &outputs)
+    remove_outputs(dir, &outputs_but_recordings(dir)?)
 }
 
 fn remove_outputs(dir: &Path, found: &[PathBuf]) -> Result<(), String> {

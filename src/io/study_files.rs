@@ -38,13 +38,7 @@ pub fn load_state(dir: &Path, step: u64) -> Result<SimState, StudyError> {
         });
     }
     let text = std::fs::read_to_string(&path).map_err(io(&path))?;
-    let state: SimState = serde_json::from_str(&text)
-        .map_err(|e| StudyError::Parse { path: path.display().to_string(), reason: format!("not a shearlab state: {e}") })?;
-    // A state that parses may still be one no analysis can read (issue #16: a radius array one
-    // short panicked `homogenise` and `band`).
-    crate::dem::sim::validate_state(&state)
-        .map_err(|e| StudyError::Parse { path: path.display().to_string(), reason: format!("not a valid state: {e}") })?;
-    Ok(state)
+    crate::io::run_files::parse_state(&text).map_err(|reason| StudyError::Parse { path: path.display().to_string(), reason })
 }
 
 /// The steps of every state saved in `dir`, ascending.
