@@ -209,6 +209,27 @@ enum Command {
         /// Also write the table as JSON.
         #[arg(long)]
         json: Option<PathBuf>,
+        /// Step these LAMMPS data files (the peers' periodic workload, ../shared/bench/peers/)
+        /// instead of the walled packings of --sizes.
+        #[arg(long, value_delimiter = ',')]
+        data: Vec<PathBuf>,
+    },
+    /// Read another code's files into shearlab.
+    Import {
+        #[command(subcommand)]
+        what: ImportCommand,
+    },
+}
+
+#[derive(Subcommand)]
+enum ImportCommand {
+    /// A LAMMPS data file (atom_style sphere, units si): writes a scene that runs its grains in
+    /// its box, periodic on every axis, with the peers' benchmark material.
+    LammpsData {
+        file: PathBuf,
+        /// The scene to write (default: the data file with `.ron`).
+        #[arg(long)]
+        out: Option<PathBuf>,
     },
 }
 
@@ -468,14 +489,39 @@ fn run(cli: Cli) -> Result<()> {
             println!("wrote {} into {}", files.join(", "), out.display());
             Ok(())
         }
-        Command::Bench { sizes, steps, threads, json } => {
+        Command::Import { what: ImportCommand::LammpsData { file, out } } => {
+            let data = shearlab::io::lammps_data::LammpsData::load(&file)?;
+            let out = out.unwrap_or_else(|| file.with_extension("ron"));
+            let written = shearlab::io::lammps_data::write_scene(&data, &out)?;
+            println!("{}", written.describe());
+            println!("wrote {} (run it: shearlab run {})", out.display(), out.display());
+            Ok(())
+        }
+        Command::Bench { sizes, steps, threads, json, data } => {
             println!(
                 "{:>8} {:>7} {:>7} {:>10} {:>16} {:>9} {:>9} {:>10}",
                 "N", "threads", "steps", "wall [s]", "particle-steps/s", "contacts", "rebuilds", "bitwise=1T"
             );
             let mut all = vec![];
-            for n in sizes {
-                for row in shearlab::app::bench::run(n, steps, &threads).with_context(|| format!("benchmark at N = {n}"))? {
+            let mut workloads: Vec<(String, Box<dyn Fn() -> Result<Vec<shearlab::app::bench::BenchRow>>>)> = vec![];
+            if data.is_empty() {
+                for n in sizes {
+                    let threads = threads.clone();
+                    workloads.push((format!("benchmark at N = {n}"), Box::new(move || Ok(shearlab::app::bench::run(n, steps, &threads)?))));
+                }
+            }
+            for file in data {
+                let threads = threads.clone();
+                workloads.push((
+                    format!("benchmark of {}", file.display()),
+                    Box::new(move || {
+                        let st = shearlab::app::bench::data_state(&shearlab::io::lammps_data::LammpsData::load(&file)?);
+                        Ok(shearlab::app::bench::run_state(&st, 1, steps, &threads)?)
+                    }),
+                ));
+            }
+            for (what, run) in workloads {
+                for row in run().with_context(|| what.clone())? {
                     let same = row.matches_one_thread.map_or("-".to_string(), |b| if b { "yes".into() } else { "NO".into() });
                     println!(
                         "{:>8} {:>7} {:>7} {:>10.3} {:>16.3e} {:>9.2} {:>9} {:>10}",

@@ -17,6 +17,7 @@
 use nalgebra::{Matrix2, Matrix3, Vector3};
 
 use crate::dem::neighbor::CellGrid;
+use crate::dem::periodic::Periodic;
 
 /// Neighbourhood radius of [`deviatoric_strain`], in d50 (2.5: some 75 neighbour centres in a
 /// sphere of that radius at a solid fraction of 0.6 with uniform d50 grains; a plane-strain
@@ -37,7 +38,7 @@ pub fn deviatoric_strain(
     let n = reference.len();
     assert!(current.len() == n && include.len() == n, "deviatoric_strain: slices of different lengths");
     let mut grid = CellGrid::default();
-    grid.rebuild(reference, radius);
+    grid.rebuild(reference, radius, &Periodic::none());
     let half = vec![0.5 * radius; n];
     let mut neighbours: Vec<Vec<u32>> = vec![Vec::new(); n];
     for (i, j) in grid.candidate_pairs(reference, &half, 0.0, None) {

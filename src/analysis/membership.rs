@@ -4,6 +4,7 @@
 use nalgebra::Vector3;
 
 use crate::dem::neighbor::CellGrid;
+use crate::dem::periodic::Periodic;
 
 /// Surface gap within which two grains are neighbours for [`stayed_with_specimen`], in units of
 /// the grains' median diameter d50 (dimensionless).
@@ -53,7 +54,7 @@ pub fn stayed_with_specimen(positions: &[Vector3<f64>], radii: &[f64], grains: &
     let gap = SPECIMEN_GAP_D50 * crate::prep::grading::median_diameter(&r).expect("positive radii");
     let r_max = r.iter().copied().fold(0.0, f64::max);
     let mut grid = CellGrid::default();
-    grid.rebuild(&x, 2.0 * r_max + gap);
+    grid.rebuild(&x, 2.0 * r_max + gap, &Periodic::none());
     // Union–find with the smaller index as root: the partition, hence the result, does not
     // depend on the pair order.
     let mut parent: Vec<usize> = (0..ids.len()).collect();

@@ -13,6 +13,7 @@ use serde::Serialize;
 use crate::dem::material::{Material, NormalDamping, TangentialStiffness};
 use crate::dem::timestep::rayleigh_step;
 use crate::dem::{SimError, SimState, Simulation};
+use crate::io::lammps_data::LammpsData;
 use crate::prep::packing::{box_of_walls, random_dense_packing};
 
 /// One measured row.
@@ -67,14 +68,52 @@ pub fn bench_state(n: usize, seed: u64) -> SimState {
     st
 }
 
-/// Runs `steps` timed steps (after 20 untimed warm-up steps) for each thread count.
+/// The peers' workload read from a LAMMPS data file (`../shared/bench/peers/`, `data/start_N.data`):
+/// the file's grains and velocities in its box, periodic on all three axes, the benchmark
+/// material ([`bench_material`], each grain with the file's density), Δt = 0.1 × the Rayleigh
+/// step of a grain of 0.9 R₀ and skin 0.5 R₀, R₀ the mean radius (the peers' decks: 3.694e-7 s
+/// and 7.5e-5 m for their R₀ = 0.15 mm). The grains are renumbered in space order, as LAMMPS'
+/// `atom_modify sort` (on by default) keeps its atoms.
+pub fn data_state(data: &LammpsData) -> SimState {
+    let materials = bench_material();
+    let n = data.atoms.len().max(1) as f64;
+    let r0 = data.atoms.iter().map(|a| 0.5 * a.diameter).sum::<f64>() / n;
+    let g = materials[0].shear_modulus();
+    let dt = 0.1 * rayleigh_step(r0 * 0.9, materials[0].density, g, materials[0].poisson_ratio);
+    let mut st = data.to_state(materials, dt, 0.5 * r0, [true; 3], 1);
+    let p = &st.particles;
+    let h = 2.0 * r0;
+    let key = |x: &nalgebra::Vector3<f64>| {
+        let c = x - st.periodic.lo;
+        ((c.z / h) as u64, (c.y / h) as u64, (c.x / h) as u64)
+    };
+    let mut order: Vec<usize> = (0..p.len()).collect();
+    order.sort_by(|&a, &b| key(&p.position[a]).cmp(&key(&p.position[b])).then(a.cmp(&b)));
+    let mut sorted = crate::dem::Particles::default();
+    for &i in &order {
+        let k = sorted.push(p.position[i], p.radius[i], p.mass[i] / (4.0 / 3.0 * std::f64::consts::PI * p.radius[i].powi(3)), 0);
+        sorted.velocity[k] = p.velocity[i];
+        sorted.angular_velocity[k] = p.angular_velocity[i];
+    }
+    st.particles = sorted;
+    st
+}
+
+/// Runs `steps` timed steps (after 20 untimed warm-up steps) for each thread count on the
+/// walled packing of [`bench_state`].
 pub fn run(n: usize, steps: u64, threads: &[usize]) -> Result<Vec<BenchRow>, SimError> {
+    run_state(&bench_state(n, 1), 20, steps, threads)
+}
+
+/// Runs `steps` timed steps of `initial` after `warm_up` untimed ones (the first builds the
+/// neighbour lists, as the peers' set-up does) for each thread count.
+pub fn run_state(initial: &SimState, warm_up: u64, steps: u64, threads: &[usize]) -> Result<Vec<BenchRow>, SimError> {
     let mut rows = vec![];
     let mut reference = None;
-    let initial = bench_state(n, 1);
+    let n = initial.particles.len();
     for &t in threads {
         let mut sim = Simulation::new(initial.clone(), t)?;
-        sim.run_steps(20)?;
+        sim.run_steps(warm_up)?;
         let before = sim.stats().clone();
         let rebuilds = before.rebuilds;
         let start = Instant::now();

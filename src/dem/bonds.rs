@@ -20,6 +20,7 @@ use serde::{Deserialize, Serialize};
 use super::laws::bond::{BondMaterial, BondRadius, BondReference, BondResponse, BreakMode, bond_response};
 use super::neighbor::CellGrid;
 use super::particles::Particles;
+use super::periodic::Periodic;
 
 /// Binder parameters of a state's bonds.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -135,7 +136,7 @@ impl BondSet {
         let n = particles.len();
         let r_max = particles.radius.iter().cloned().fold(0.0, f64::max);
         let mut grid = CellGrid::default();
-        grid.rebuild(&particles.position, 2.0 * r_max + gap);
+        grid.rebuild(&particles.position, 2.0 * r_max + gap, &Periodic::none());
         let candidates = grid.candidate_pairs(&particles.position, &particles.radius, gap, None);
         self.params = Some(params);
         self.initial_per_grain.resize(n, 0);

@@ -11,6 +11,7 @@ pub mod material;
 pub mod membrane;
 pub mod neighbor;
 pub mod particles;
+pub mod periodic;
 pub mod rng;
 pub mod sim;
 pub mod state;
@@ -19,6 +20,7 @@ pub mod walls;
 
 pub use material::{Material, PairTable};
 pub use particles::{Motion, Particles};
+pub use periodic::Periodic;
 pub use sim::{SimError, Simulation};
 pub use state::SimState;
 pub use walls::{Wall, WallShape};

@@ -6,10 +6,16 @@
 //! closed its gap by more than the skin: the caller rebuilds when
 //! 2 · max_i(|x_i − x_i⁰| + max(r_i − r_i⁰, 0)) > skin (radius growth counts, for inflation).
 //!
+//! Periodic axes ([`Periodic`]): the grid spans the box there, with at least three cells,
+//! the neighbour cells wrap around, and distances are minimum-image ones; the positions must
+//! have been wrapped into the box.
+//!
 //! The output is sorted by (i, j) and independent of the thread count.
 
 use nalgebra::Vector3;
 use rayon::prelude::*;
+
+use super::periodic::{Image, Periodic};
 
 /// Particles handled per task in the parallel pair search.
 const SEARCH_CHUNK: usize = 512;
@@ -18,8 +24,12 @@ const SEARCH_CHUNK: usize = 512;
 #[derive(Debug, Default, Clone)]
 pub struct CellGrid {
     origin: Vector3<f64>,
-    inv_h: f64,
+    /// Cells per metre on each axis.
+    inv_h: Vector3<f64>,
     dims: [usize; 3],
+    /// Which axes wrap around.
+    periodic: [bool; 3],
+    image: Option<Image>,
     /// `cell_start[c]..cell_start[c+1]` indexes `items` for cell c.
     cell_start: Vec<u32>,
     /// Particle indices, grouped by cell, ascending inside a cell.
@@ -31,8 +41,9 @@ pub struct CellGrid {
 impl CellGrid {
     /// Bins `positions` into cells of edge at least `h` (m). The edge grows if the bounding
     /// box would need more than ~4 cells per particle (a grain that flew far away must not
-    /// blow up the grid's memory).
-    pub fn rebuild(&mut self, positions: &[Vector3<f64>], h: f64) {
+    /// blow up the grid's memory). On the periodic axes of `box_` the grid spans the box
+    /// (at least three cells; [`Periodic::check`] guarantees L ≥ 3h) and the positions must lie in it.
+    pub fn rebuild(&mut self, positions: &[Vector3<f64>], h: f64, box_: &Periodic) {
         let n = positions.len();
         let mut lo = Vector3::repeat(f64::INFINITY);
         let mut hi = Vector3::repeat(f64::NEG_INFINITY);
@@ -47,20 +58,28 @@ impl CellGrid {
             lo = Vector3::zeros();
             hi = Vector3::zeros();
         }
+        for a in (0..3).filter(|&a| box_.axes[a]) {
+            lo[a] = box_.lo[a];
+            hi[a] = box_.hi[a];
+        }
         let extent = hi - lo;
+        let cells_on = |a: usize, h: f64| if box_.axes[a] { ((extent[a] / h).floor()).max(3.0) } else { (extent[a] / h).floor() + 1.0 };
         let max_cells = (4 * n).max(64) as f64;
         let mut h = h;
         loop {
-            let cells: f64 = extent.iter().map(|e| (e / h).floor() + 1.0).product();
+            let cells: f64 = (0..3).map(|a| cells_on(a, h)).product();
             if cells <= max_cells {
                 break;
             }
             h *= (cells / max_cells).cbrt().max(1.01);
         }
         self.origin = lo;
-        self.inv_h = 1.0 / h;
+        self.periodic = box_.axes;
+        self.image = box_.any().then(|| box_.image());
         for a in 0..3 {
-            self.dims[a] = (extent[a] * self.inv_h) as usize + 1;
+            let cells = cells_on(a, h);
+            self.dims[a] = cells as usize;
+            self.inv_h[a] = if box_.axes[a] { cells / extent[a] } else { 1.0 / h };
         }
         let total = self.dims.iter().product::<usize>();
         self.cell_start.clear();
@@ -86,7 +105,7 @@ impl CellGrid {
     fn coords(&self, x: &Vector3<f64>) -> [usize; 3] {
         let mut c = [0; 3];
         for a in 0..3 {
-            c[a] = (((x[a] - self.origin[a]) * self.inv_h) as usize).min(self.dims[a] - 1);
+            c[a] = (((x[a] - self.origin[a]) * self.inv_h[a]) as usize).min(self.dims[a] - 1);
         }
         c
     }
@@ -100,10 +119,24 @@ impl CellGrid {
         let start = out.len();
         let xi = positions[i];
         let c = self.coords(&xi);
-        let range = |a: usize| c[a].saturating_sub(1)..=(c[a] + 1).min(self.dims[a] - 1);
-        for cz in range(2) {
-            for cy in range(1) {
-                for cx in range(0) {
+        // The neighbour cells on one axis: clipped at the grid's edge, or wrapped around on a
+        // periodic axis (three distinct cells, since it has at least three).
+        let range = |a: usize| -> ([usize; 3], usize) {
+            let d = self.dims[a];
+            if self.periodic[a] {
+                ([(c[a] + d - 1) % d, c[a], (c[a] + 1) % d], 3)
+            } else {
+                let first = c[a].saturating_sub(1);
+                let last = (c[a] + 1).min(d - 1);
+                ([first, first + 1, first + 2], last - first + 1)
+            }
+        };
+        let (zs, nz) = range(2);
+        let (ys, ny) = range(1);
+        let (xs, nx) = range(0);
+        for &cz in &zs[..nz] {
+            for &cy in &ys[..ny] {
+                for &cx in &xs[..nx] {
                     let cell = self.cell_index([cx, cy, cz]);
                     let items = &self.items[self.cell_start[cell] as usize..self.cell_start[cell + 1] as usize];
                     for &j in items {
@@ -112,7 +145,12 @@ impl CellGrid {
                             continue;
                         }
                         let cut = radii[i] + radii[j] + skin;
-                        if (positions[j] - xi).norm_squared() < cut * cut {
+                        let d = positions[j] - xi;
+                        let d = match &self.image {
+                            None => d,
+                            Some(image) => image.min_image(d),
+                        };
+                        if d.norm_squared() < cut * cut {
                             out.push((i as u32, j as u32));
                         }
                     }
@@ -174,10 +212,10 @@ mod tests {
         x.push(Vector3::new(f64::INFINITY, 0.5, 0.5));
         x.push(Vector3::new(f64::NAN, 0.5, 0.5));
         let mut grid = CellGrid::default();
-        grid.rebuild(&x, 0.09);
+        grid.rebuild(&x, 0.09, &Periodic::none());
         assert_eq!(grid.candidate_pairs(&x, &r, 0.01, None), reference);
         let mut only_bad = CellGrid::default();
-        only_bad.rebuild(&x[300..], 0.09);
+        only_bad.rebuild(&x[300..], 0.09, &Periodic::none());
         assert!(only_bad.candidate_pairs(&x[300..], &r[..2], 0.01, None).is_empty());
     }
 
@@ -205,9 +243,40 @@ mod tests {
         let positions: Vec<_> = (0..n).map(|_| Vector3::new(rng.uniform(), rng.uniform(), rng.uniform()) * 4e-3).collect();
         let skin = 0.02e-3;
         let mut grid = CellGrid::default();
-        grid.rebuild(&positions, 2.0 * 0.4e-3 + skin);
+        grid.rebuild(&positions, 2.0 * 0.4e-3 + skin, &Periodic::none());
         let expected = brute(&positions, &radii, skin);
         assert!(expected.len() > 500, "test packing too sparse: {}", expected.len());
+        assert_eq!(grid.candidate_pairs(&positions, &radii, skin, None), expected);
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(2).build().unwrap();
+        assert_eq!(grid.candidate_pairs(&positions, &radii, skin, Some(&pool)), expected);
+    }
+
+    #[test]
+    fn periodic_axes_find_every_minimum_image_pair_once() {
+        // Periodic on x and z, open on y, polydisperse, with a box of exactly three cells on z
+        // (the smallest allowed: the wrapped neighbours c−1 and c+1 are still distinct cells).
+        let mut rng = Rng::new(11);
+        let (r_lo, r_hi, skin) = (0.05, 0.1, 0.01);
+        let h = 2.0 * r_hi + skin;
+        let b = Periodic { axes: [true, false, true], lo: Vector3::new(-1.0, 0.0, 0.0), hi: Vector3::new(1.0, 0.0, 3.0 * h) };
+        let n = 500;
+        let radii: Vec<f64> = (0..n).map(|_| r_lo + (r_hi - r_lo) * rng.uniform()).collect();
+        let positions: Vec<_> =
+            (0..n).map(|_| Vector3::new(-1.0 + 2.0 * rng.uniform(), 1.5 * rng.uniform(), 3.0 * h * rng.uniform())).collect();
+        let mut expected = vec![];
+        for i in 0..n {
+            for j in i + 1..n {
+                let cut = radii[i] + radii[j] + skin;
+                if b.min_image(positions[j] - positions[i]).norm_squared() < cut * cut {
+                    expected.push((i as u32, j as u32));
+                }
+            }
+        }
+        let across = expected.iter().filter(|&&(i, j)| (positions[j as usize] - positions[i as usize]).norm() > 0.5).count();
+        assert!(across > 50, "too few pairs across the faces to test: {across}");
+        let mut grid = CellGrid::default();
+        grid.rebuild(&positions, h, &b);
+        assert_eq!(grid.dims[2], 3);
         assert_eq!(grid.candidate_pairs(&positions, &radii, skin, None), expected);
         let pool = rayon::ThreadPoolBuilder::new().num_threads(2).build().unwrap();
         assert_eq!(grid.candidate_pairs(&positions, &radii, skin, Some(&pool)), expected);
@@ -218,7 +287,7 @@ mod tests {
         let positions = vec![Vector3::zeros(), Vector3::new(1e3, 1e3, 1e3), Vector3::new(1e-4, 0.0, 0.0)];
         let radii = vec![1e-4; 3];
         let mut grid = CellGrid::default();
-        grid.rebuild(&positions, 3e-4);
+        grid.rebuild(&positions, 3e-4, &Periodic::none());
         assert!(grid.cell_start.len() <= 100);
         assert_eq!(grid.candidate_pairs(&positions, &radii, 1e-5, None), vec![(0, 2)]);
     }

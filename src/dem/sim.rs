@@ -37,6 +37,7 @@ use super::contact::{ContactKinematics, ContactState, PairContact, WallContact, 
 use super::material::{Material, MaterialError, PairTable};
 use super::neighbor::CellGrid;
 use super::particles::{Motion, Particles};
+use super::periodic::Image;
 use super::state::{DashpotScheme, EnergyLedger, LeverArm, SimState, WallRadius};
 use super::timestep::{CriticalStep, StepLimit, critical_time_step, critical_time_step_under};
 use super::walls::{Wall, WallColliders};
@@ -434,13 +435,15 @@ struct View<'a> {
     wall_radius: WallRadius,
     /// Branch lengths to the contact point.
     lever_arm: LeverArm,
+    /// The periodic box, for minimum-image separations.
+    image: Image,
 }
 
 /// One grain pair: geometry, the laws, and what each side receives. `None` if apart.
 #[inline(always)]
 fn eval_pair(view: View, table: &PairTable, c: &mut PairContact, dt: f64) -> Option<(PairOut, ContactSums)> {
     let (i, j) = (c.i as usize, c.j as usize);
-    let d = view.x[j] - view.x[i];
+    let d = view.image.min_image(view.x[j] - view.x[i]);
     let (ri, rj) = (view.r[i], view.r[j]);
     let sum = ri + rj;
     let dist2 = d.norm_squared();
@@ -1016,6 +1019,14 @@ impl Simulation {
                 SystemChoice::off("implicit normal dashpots", format!("explicit: the damped critical step is {ratio:.3} of the undamped one, no gain"))
             }
         });
+        let pb = &st.periodic;
+        out.push(if pb.any() {
+            let axes: Vec<String> =
+                (0..3).filter(|&a| pb.axes[a]).map(|a| format!("{} (L = {:e} m)", ["x", "y", "z"][a], pb.length(a))).collect();
+            SystemChoice::on("periodic boundaries", format!("minimum-image contacts on {}", axes.join(", ")))
+        } else {
+            SystemChoice::off("periodic boundaries", "no periodic axis")
+        });
         let n = st.particles.len();
         // The threshold in use (`set_parallel_threshold` lowers it), so the report says whether
         // the step really ran on the pool.
@@ -1224,10 +1235,15 @@ impl Simulation {
     fn rebuild_neighbours(&mut self) -> Result<(), SimError> {
         let st = &mut self.state;
         let ws = &mut self.ws;
+        if st.periodic.any() {
+            // Back into the box (LAMMPS remaps at re-neighbouring too): the grid bins the box.
+            let b = st.periodic;
+            st.particles.position.iter_mut().for_each(|x| *x = b.wrap(*x));
+        }
         let p = &st.particles;
         ws.stats.rebuilds += 1;
         let r_max = p.radius.iter().cloned().fold(0.0, f64::max);
-        ws.grid.rebuild(&p.position, 2.0 * r_max + st.skin);
+        ws.grid.rebuild(&p.position, 2.0 * r_max + st.skin, &st.periodic);
         let mut candidates = ws.grid.candidate_pairs(&p.position, &p.radius, st.skin, pool_for(&ws.pool, p.len()));
         if st.materials.iter().any(|m| !m.self_contact) {
             let (mat, materials) = (&p.material, &st.materials);
@@ -1316,6 +1332,7 @@ impl Simulation {
                 implicit: st.normal_dashpot == DashpotScheme::Implicit,
                 wall_radius: st.wall_radius,
                 lever_arm: st.lever_arm,
+                image: st.periodic.image(),
             };
             let (table, walls, colliders) = (&ws.table, &st.walls, &ws.colliders);
             let pairs = DisjointSlices::new(&mut st.pairs);
@@ -1618,7 +1635,7 @@ impl Simulation {
                 continue;
             }
             let (i, j) = (probe.i as usize, probe.j as usize);
-            let d = p.position[j] - p.position[i];
+            let d = self.state.periodic.min_image(p.position[j] - p.position[i]);
             let dist = d.norm();
             let delta = p.radius[i] + p.radius[j] - dist;
             if delta <= 0.0 {
@@ -1717,7 +1734,15 @@ fn domain_of(st: &SimState) -> (Vector3<f64>, Vector3<f64>) {
     }
     let r_max = p.radius.iter().cloned().fold(0.0, f64::max);
     let pad = (DOMAIN_PADDING * (hi - lo).max()).max(10.0 * 2.0 * r_max);
-    (lo.add_scalar(-pad), hi.add_scalar(pad))
+    let (mut lo, mut hi) = (lo.add_scalar(-pad), hi.add_scalar(pad));
+    // A periodic axis has no outside: a grain beyond one box length from it has moved more
+    // than the skin between two rebuilds, which the skin criterion rules out.
+    for a in (0..3).filter(|&a| st.periodic.axes[a]) {
+        let l = st.periodic.length(a);
+        lo[a] = st.periodic.lo[a] - l;
+        hi[a] = st.periodic.hi[a] + l;
+    }
+    (lo, hi)
 }
 
 /// The CSR indices of the candidate lists `st.pairs` (sorted by i) and `st.wall_contacts`
@@ -1904,6 +1929,19 @@ pub fn validate_state(st: &SimState) -> Result<(), SimError> {
     for m in &st.membranes {
         if m.nodes.len() != m.rows * m.cols || m.nodes.iter().any(|&k| k as usize >= n) {
             return bad(format!("membrane '{}': {} nodes for {} × {}, or a node out of range", m.name, m.nodes.len(), m.rows, m.cols));
+        }
+    }
+    if st.periodic.any() {
+        let r_max = p.radius.iter().cloned().fold(0.0, f64::max);
+        st.periodic.check(2.0 * r_max + st.skin).map_err(SimError::Invalid)?;
+        // Bonds and membranes difference positions without the minimum image (their reference
+        // lengths and node grids would need image flags): refused rather than wrong.
+        if !st.bonds.bonds.is_empty() || !st.membranes.is_empty() {
+            return bad(format!(
+                "periodic box: {} bonds and {} membranes in the state; bonds and membranes across periodic axes are not supported",
+                st.bonds.bonds.len(),
+                st.membranes.len()
+            ));
         }
     }
     Ok(())

@@ -10,6 +10,7 @@ use super::contact::{PairContact, WallContact};
 use super::material::{Material, PairTable};
 use super::membrane::Membrane;
 use super::particles::Particles;
+use super::periodic::Periodic;
 use super::rng::Rng;
 use super::walls::Wall;
 
@@ -121,6 +122,10 @@ pub struct SimState {
     /// The branch length from a grain's centre to the contact point.
     #[serde(default)]
     pub lever_arm: LeverArm,
+    /// Periodic axes and their box ([`Periodic`]); none by default (and then not written, so a
+    /// state without it reads and writes as before).
+    #[serde(default, skip_serializing_if = "Periodic::is_none")]
+    pub periodic: Periodic,
 }
 
 /// Where a contact's forces act: the branch length b from each body's centre to the contact
@@ -276,6 +281,7 @@ impl SimState {
             loads: vec![],
             wall_radius: WallRadius::TwiceGrain,
             lever_arm: LeverArm::MidOverlap,
+            periodic: Periodic::none(),
         }
     }
 

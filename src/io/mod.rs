@@ -1,6 +1,6 @@
 //! Files: scenes ([`scene`]: schema, units, checks, build), run folders ([`run_files`]:
 //! summary, time series, traces, state files), the experiment's files ([`experiment_files`]),
-//! the band's ([`band_files`]), checkpoints ([`checkpoint`]), the studies' ([`study_files`]) and PNG charts ([`chart`]).
+//! the band's ([`band_files`]), LAMMPS data files ([`lammps_data`]), checkpoints ([`checkpoint`]), the studies' ([`study_files`]) and PNG charts ([`chart`]).
 //! Every output is written atomically.
 
 pub mod atomic;
@@ -8,6 +8,7 @@ pub mod band_files;
 pub mod chart;
 pub mod checkpoint;
 pub mod experiment_files;
+pub mod lammps_data;
 pub mod run_files;
 pub mod scene;
 pub mod study_files;

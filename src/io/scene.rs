@@ -304,6 +304,21 @@ pub enum PackingSpec {
         #[serde(default)]
         box_walls: Option<String>,
     },
+    /// The grains of a LAMMPS data file, atom_style sphere, in SI units
+    /// ([`crate::io::lammps_data`]; what `shearlab import lammps-data` writes a scene around):
+    /// each grain with the file's diameter, density, position and velocities, of material
+    /// `material`. `file` is relative to the scene's folder. On the axes flagged in `periodic`
+    /// (default: all three) the file's box becomes the run's periodic box.
+    LammpsData {
+        file: String,
+        material: String,
+        #[serde(default = "all_axes")]
+        periodic: (bool, bool, bool),
+    },
+}
+
+fn all_axes() -> (bool, bool, bool) {
+    (true, true, true)
 }
 
 /// Geometry of a wall as written in a scene.
@@ -766,6 +781,12 @@ pub fn text_hash(text: &str) -> String {
 }
 
 impl Scene {
+    /// The LAMMPS data file `file` of a [`PackingSpec::LammpsData`], relative to the scene's folder.
+    fn lammps_data(&self, file: &str) -> Result<crate::io::lammps_data::LammpsData, crate::io::lammps_data::LammpsDataError> {
+        let dir = self.path.parent().unwrap_or(Path::new(""));
+        crate::io::lammps_data::LammpsData::load(&dir.join(file))
+    }
+
     /// Reads and parses a scene file.
     pub fn load(path: &Path) -> Result<Scene, SceneError> {
         let text = std::fs::read_to_string(path).map_err(|e| SceneError {
@@ -1051,6 +1072,30 @@ impl Scene {
                     }
                     if *count == 0 {
                         return Err(self.error_at("count", 0, format!("packings[{k}].count"), "0: a packing needs grains".into()));
+                    }
+                }
+                PackingSpec::LammpsData { file, material, periodic } => {
+                    self.material_index(material, "material", occurrence, format!("packings[{k}].material"))?;
+                    occurrence += 1;
+                    let data =
+                        self.lammps_data(file).map_err(|e| self.error_at("file", 0, format!("packings[{k}].file"), e.to_string()))?;
+                    if data.atoms.len() > MAX_GRAINS {
+                        return Err(self.error_at(
+                            "file",
+                            0,
+                            format!("packings[{k}].file"),
+                            format!("{} atoms: above the bound of {MAX_GRAINS} grains", data.atoms.len()),
+                        ));
+                    }
+                    let periodic_before =
+                        f.packings[..k].iter().any(|p| matches!(p, PackingSpec::LammpsData { periodic: (a, b, c), .. } if *a || *b || *c));
+                    if (periodic.0 || periodic.1 || periodic.2) && periodic_before {
+                        return Err(self.error_at(
+                            "periodic",
+                            0,
+                            format!("packings[{k}].periodic"),
+                            "a run has one periodic box: an earlier LammpsData packing already sets it".into(),
+                        ));
                     }
                 }
             }
@@ -1567,6 +1612,19 @@ impl Scene {
                     }
                     if let Some(w) = walls {
                         box_walls.extend(box_of_walls(side, find(w)));
+                    }
+                }
+                PackingSpec::LammpsData { file, material, periodic } => {
+                    let data = self.lammps_data(file).map_err(|e| self.error_at("file", 0, "packings.file".into(), e.to_string()))?;
+                    let mat = find(material);
+                    let axes = [periodic.0, periodic.1, periodic.2];
+                    if axes.iter().any(|&a| a) {
+                        st.periodic = crate::dem::Periodic { axes, lo: data.lo, hi: data.hi };
+                    }
+                    for a in &data.atoms {
+                        let i = st.particles.push(st.periodic.wrap(a.position), 0.5 * a.diameter, a.density, mat);
+                        st.particles.velocity[i] = a.velocity;
+                        st.particles.angular_velocity[i] = a.angular_velocity;
                     }
                 }
             }

@@ -5,6 +5,7 @@
 use nalgebra::Vector3;
 
 use crate::dem::SimState;
+use crate::dem::periodic::Periodic;
 use crate::dem::walls::{Wall, WallShape};
 
 /// A lattice packing in SI units.
@@ -100,7 +101,7 @@ pub fn random_dense_packing(
         // Gauss–Seidel: each pair is separated with the positions its predecessors in the
         // (sorted, so deterministic) list left behind; converges far faster than Jacobi
         // sweeps near jamming. The skin catches pairs that an earlier push brought closer.
-        grid.rebuild(&x, 2.0 * r_max + 0.1 * r0);
+        grid.rebuild(&x, 2.0 * r_max + 0.1 * r0, &Periodic::none());
         worst = 0.0f64;
         for (i, j) in grid.candidate_pairs(&x, &radii, 0.1 * r0, None) {
             let (i, j) = (i as usize, j as usize);

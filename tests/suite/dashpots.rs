@@ -153,7 +153,18 @@ fn the_summary_says_which_systems_a_run_evaluates_and_recommends_implicit_dashpo
         let sim = Simulation::new(st, 1).unwrap();
         let all = sim.system_choices(1);
         let names: Vec<&str> = all.iter().map(|c| c.system.as_str()).collect();
-        assert_eq!(names, ["rolling resistance", "bonds", "membranes", "implicit normal dashpots", "thread pool", "neighbour lists"]);
+        assert_eq!(
+            names,
+            [
+                "rolling resistance",
+                "bonds",
+                "membranes",
+                "implicit normal dashpots",
+                "periodic boundaries",
+                "thread pool",
+                "neighbour lists"
+            ]
+        );
         assert!(!all[0].on && !all[1].on && !all[2].on && !all[4].on, "{all:?}");
         all[3].clone()
     };

@@ -781,3 +781,57 @@ fn mutated_checkpoints_are_refused_or_resumed_never_a_panic_or_a_hang() {
     t.assert_clean("checkpoints");
     assert!(t.refused > cases / 3, "only {} of {cases} mutants refused", t.refused);
 }
+
+#[test]
+fn mutated_lammps_data_files_are_refused_or_stepped_never_a_panic_or_a_hang() {
+    // The peers' data file cut to its first 60 atoms (header count and Velocities kept
+    // consistent), then mutated as the scenes are: numbers replaced by the special values,
+    // words and lines dropped or repeated. An accepted mutant becomes a periodic state and takes
+    // a few steps (a malformed box must be refused by the state check, not crash the grid).
+    let full = std::fs::read_to_string(root().join("tests/data/lammps_start_1000.data")).unwrap();
+    let mut seed = String::new();
+    let mut in_section = false;
+    for line in full.lines() {
+        let l = line.trim();
+        if l == "Atoms" || l == "Velocities" {
+            in_section = true;
+        } else if in_section && !l.is_empty() && l.split_whitespace().next().unwrap().parse::<usize>().unwrap() > 60 {
+            continue;
+        }
+        seed.push_str(&line.replace("1000 atoms", "60 atoms"));
+        seed.push('\n');
+    }
+    let dir = out_dir("lammps_data");
+    let mut t = Tally::default();
+    let cases = budget(120);
+    let mut rng = Rng::new(17);
+    let mut stepped = 0;
+    for case in 0..cases {
+        let (text, what) = mutate_text(&mut rng, &seed);
+        let input = dir.join(format!("data_{case:04}.data"));
+        std::fs::write(&input, &text).unwrap();
+        let path = input.clone();
+        let outcome = guarded(move || -> Result<bool, String> {
+            let data = shearlab::io::lammps_data::LammpsData::parse(&path, &text).map_err(|e| e.to_string())?;
+            let st = data.to_state(vec![hertz(), hertz()], 1e-8, 1e-5, [true; 3], 1);
+            let mut sim = shearlab::dem::Simulation::new(st, 1).map_err(|e| e.to_string())?;
+            sim.run_steps(5).map_err(|e| e.to_string())?;
+            Ok(true)
+        });
+        if matches!(outcome, Ok(Ok(true))) {
+            stepped += 1;
+        }
+        let outcome = outcome.map(|r| r.map(|_| ()));
+        if matches!(outcome, Ok(Err(_))) {
+            let _ = std::fs::remove_file(&input);
+        }
+        tally(&mut t, &format!("case {case}: {what}"), &input, outcome);
+    }
+    eprintln!("fuzz lammps data: {stepped} accepted mutants stepped");
+    t.assert_clean("lammps data");
+    assert!(t.refused > cases / 4 && stepped > 0, "{} refused, {stepped} stepped of {cases}", t.refused);
+}
+
+fn hertz() -> shearlab::dem::Material {
+    shearlab::dem::Material::elastic("grain", 2500.0, 1e8, 0.3)
+}

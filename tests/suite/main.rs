@@ -17,6 +17,7 @@ mod hertz;
 mod homogenise;
 mod invariants;
 mod layers;
+mod periodic;
 mod recording;
 mod restitution;
 mod resume;

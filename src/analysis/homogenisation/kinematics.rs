@@ -109,7 +109,8 @@ pub fn rev_kinematics_in(
     for sp in &g.surface {
         let b = sp.grain;
         let a = &sp.vector_area;
-        let u = p.position[b] - reference_position[b];
+        // Through the nearest image: a grain wrapped at a periodic face moved by u, not by L − u.
+        let u = state.periodic.min_image(p.position[b] - reference_position[b]);
         let phi = p.rotation[b] - reference_rotation[b];
         grad_u += u * a.transpose();
         curvature += phi * a.transpose();

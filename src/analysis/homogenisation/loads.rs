@@ -107,7 +107,7 @@ impl<'a> LoadContext<'a> {
         for &k in &self.index.pairs[g] {
             let c = &st.pairs[k as usize];
             let (i, j) = (c.i as usize, c.j as usize);
-            let d = p.position[j] - p.position[i];
+            let d = st.periodic.min_image(p.position[j] - p.position[i]);
             let dist = d.norm();
             let n = d / dist;
             let delta = p.radius[i] + p.radius[j] - dist;

@@ -28,6 +28,10 @@ pub enum RevError {
     BadDiameter { centre: usize, diameter: f64 },
     #[error("REV of grain {centre}: solid fraction ν_R = {solid_fraction:e}; the grains have no volume inside the hull")]
     NoSolid { centre: usize, solid_fraction: f64 },
+    #[error(
+        "REV of grain {centre}: its sphere (d_R/2 = {radius:e} m) crosses the periodic box's face on {axis}; REVs across periodic faces are not built yet"
+    )]
+    CrossesPeriodicFace { centre: usize, radius: f64, axis: &'static str },
 }
 
 /// What every grain touches or is bonded to, and which particles are grains: built once per
@@ -220,6 +224,14 @@ pub fn build_rev_indexed(state: &SimState, index: &ContactIndex, centre: usize, 
     }
     if !(d_r.is_finite() && d_r > 0.0) {
         return Err(RevError::BadDiameter { centre, diameter: d_r });
+    }
+    // Inside a periodic box an REV that stays clear of the faces sees every member as it
+    // stands (grains stray at most half a skin outside between rebuilds, and then count as
+    // what they are: the same grains); one that crosses a face would need the images.
+    let b = &state.periodic;
+    let x = p.position[centre];
+    if let Some(a) = (0..3).find(|&a| b.axes[a] && (x[a] - 0.5 * d_r < b.lo[a] || x[a] + 0.5 * d_r > b.hi[a])) {
+        return Err(RevError::CrossesPeriodicFace { centre, radius: 0.5 * d_r, axis: ["x", "y", "z"][a] });
     }
     let members = index.members(&p.position, &p.position[centre], 0.5 * d_r);
     let inside = |i: usize| members.binary_search(&i).is_ok();

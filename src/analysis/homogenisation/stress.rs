@@ -113,7 +113,7 @@ pub fn rev_stress_from(ctx: &LoadContext, rev: &Rev, ps: &ParticleStresses) -> R
     for c in rev.contacts.iter().map(|&k| &st.pairs[k]) {
         let (i, j) = (c.i as usize, c.j as usize);
         if rev.contains(i) && rev.contains(j) {
-            let d = x[j] - x[i];
+            let d = st.periodic.min_image(x[j] - x[i]);
             let n = d / d.norm();
             let f_on_i = c.state.tangential_force - n * c.state.normal_force;
             love_weber += f_on_i * d.transpose();
@@ -122,7 +122,7 @@ pub fn rev_stress_from(ctx: &LoadContext, rev: &Rev, ps: &ParticleStresses) -> R
     for b in rev.bonds.iter().map(|&k| &st.bonds.bonds[k]) {
         let (i, j) = (b.i as usize, b.j as usize);
         if rev.contains(i) && rev.contains(j) {
-            love_weber += b.force_i * (x[j] - x[i]).transpose();
+            love_weber += b.force_i * st.periodic.min_image(x[j] - x[i]).transpose();
         }
     }
     let v = g.volume;
