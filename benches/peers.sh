@@ -77,4 +77,15 @@ for (cfg, n), v in sorted(by.items(), key=lambda kv: (kv[0][1], kv[0][0])):
     ref = by.get((f"lmp25-hh-np{cores}", n))
     ratio = f"{med / statistics.median(float(r[7]) for r in ref):.2f}x" if ref and not cfg.startswith("lmp25-hh") else ""
     print(f"{cfg:<15} {n:>7} {med/1e6:>9.2f}M {pps[0]/1e6:>9.2f}M {pps[-1]/1e6:>9.2f}M {v[0][9]:>6} {kb:>9.2f} {ratio:>24}")
+# kB/grain above is the whole process's peak RSS over N (the binary and its libraries
+# included); the marginal figure between the smallest and the largest N is what a grain costs.
+sizes = sorted({n for _, n in by})
+if len(sizes) > 1:
+    print(f"# marginal resident memory per grain between N = {sizes[0]} and N = {sizes[-1]}:")
+    for cfg in sorted({c for c, _ in by}):
+        a, b = by.get((cfg, sizes[0])), by.get((cfg, sizes[-1]))
+        if a and b:
+            ra = statistics.median(float(r[8]) for r in a)
+            rb = statistics.median(float(r[8]) for r in b)
+            print(f"{cfg:<15} {(rb - ra) / (sizes[-1] - sizes[0]):.2f} kB/grain")
 EOF

@@ -71,15 +71,16 @@ pub fn bench_state(n: usize, seed: u64) -> SimState {
 /// The peers' workload read from a LAMMPS data file (`../shared/bench/peers/`, `data/start_N.data`):
 /// the file's grains and velocities in its box, periodic on all three axes, the benchmark
 /// material ([`bench_material`], each grain with the file's density), Δt = 0.1 × the Rayleigh
-/// step of a grain of 0.9 R₀ and skin 0.5 R₀, R₀ the mean radius (the peers' decks: 3.694e-7 s
-/// and 7.5e-5 m for their R₀ = 0.15 mm). The grains are renumbered in space order, as LAMMPS'
+/// step of the smallest grain and skin 0.5 R₀, R₀ the mean radius (the peers' decks take
+/// 0.9 R₀ for the smallest radius of R₀ ± 10 %: 3.694e-7 s and 7.5e-5 m for R₀ = 0.15 mm). The grains are renumbered in space order, as LAMMPS'
 /// `atom_modify sort` (on by default) keeps its atoms.
 pub fn data_state(data: &LammpsData) -> SimState {
     let materials = bench_material();
     let n = data.atoms.len().max(1) as f64;
     let r0 = data.atoms.iter().map(|a| 0.5 * a.diameter).sum::<f64>() / n;
+    let r_min = data.atoms.iter().map(|a| 0.5 * a.diameter).fold(f64::INFINITY, f64::min);
     let g = materials[0].shear_modulus();
-    let dt = 0.1 * rayleigh_step(r0 * 0.9, materials[0].density, g, materials[0].poisson_ratio);
+    let dt = 0.1 * rayleigh_step(r_min, materials[0].density, g, materials[0].poisson_ratio);
     let mut st = data.to_state(materials, dt, 0.5 * r0, [true; 3], 1);
     let p = &st.particles;
     let h = 2.0 * r0;

@@ -228,8 +228,8 @@ impl ImportedScene {
 /// Writes (atomically) a scene at `out` that runs the grains of `data` in its box, periodic on
 /// every axis, with the peers' benchmark material (Hertz with restitution 0.5, Mindlin
 /// tangential springs with history, μ = 0.5, E = 1e8 Pa, ν = 0.3, the grains' mean density)
-/// and Δt = 0.1 × the Rayleigh step of a grain of 0.9 R₀ (R₀ the mean radius; the decks'
-/// step), skin 0.5 R₀, for 2 000 steps. The scene names the data file relative to its own
+/// and Δt = 0.1 × the Rayleigh step of the smallest grain (the decks take 0.9 R₀ for it), skin
+/// 0.5 R₀ (R₀ the mean radius), for 2 000 steps. The scene names the data file relative to its own
 /// folder where both share one, else by its absolute path. Refuses to overwrite `out`.
 pub fn write_scene(data: &LammpsData, out: &Path) -> Result<ImportedScene, LammpsDataError> {
     let fail = |message: String| LammpsDataError { file: out.into(), line: None, message };
@@ -244,7 +244,8 @@ pub fn write_scene(data: &LammpsData, out: &Path) -> Result<ImportedScene, Lammp
     let density = data.atoms.iter().map(|a| a.density).sum::<f64>() / n;
     let (e, nu) = (1e8, 0.3);
     let g = e / (2.0 * (1.0 + nu));
-    let dt = 0.1 * crate::dem::timestep::rayleigh_step(0.9 * r0, density, g, nu);
+    let r_min = data.atoms.iter().map(|a| 0.5 * a.diameter).fold(f64::INFINITY, f64::min);
+    let dt = 0.1 * crate::dem::timestep::rayleigh_step(r_min, density, g, nu);
     let lengths = data.hi - data.lo;
     let solid: f64 = data.atoms.iter().map(|a| std::f64::consts::PI / 6.0 * a.diameter.powi(3)).sum();
     let radii = data.atoms.iter().fold((f64::INFINITY, 0.0f64), |(lo, hi), a| (lo.min(0.5 * a.diameter), hi.max(0.5 * a.diameter)));
@@ -268,8 +269,9 @@ pub fn write_scene(data: &LammpsData, out: &Path) -> Result<ImportedScene, Lammp
          // periodic on x, y and z. The material and step are the peers' benchmark workload\n\
          // (../shared/bench/peers/README.md): Hertz normal law with restitution 0.5, Mindlin tangential\n\
          // springs with history, friction 0.5, E = 1e8 Pa, ν = 0.3, the grains' mean density;\n\
-         // Δt = 0.1 × the Rayleigh step of a grain of 0.9 R₀ (R₀ = {r0:e} m, the mean radius),\n\
-         // skin 0.5 R₀, 2 000 steps. Each grain keeps the file's diameter, density and velocities.\n\
+         // Δt = 0.1 × the Rayleigh step of the smallest grain (r = {r_min:e} m), skin 0.5 R₀\n\
+         // (R₀ = {r0:e} m, the mean radius), 2 000 steps. Each grain keeps the file's diameter,\n\
+         // density and velocities.\n\
          (\n    version: 1,\n    name: {name:?},\n    description: {description:?},\n    seed: 1,\n    materials: [\n        {grain},\n    ],\n    \
          packings: [\n        LammpsData(file: {file:?}, material: \"grain\"),\n    ],\n    time_step: Absolute({dt:e}),\n    \
          skin: {skin:e},\n    duration: {duration:e},\n    output_interval: {interval:e},\n)\n",

@@ -171,9 +171,9 @@ fn an_imported_lammps_file_becomes_a_scene_that_runs_its_grains() {
     assert_eq!(st.particles.len(), 1000);
     assert_eq!(st.periodic.axes, [true; 3]);
     assert_eq!(st.periodic.hi, data.hi);
-    // The peers' deck step: 0.1 π 0.9 R₀ √(ρ/G)/(0.1631 ν + 0.8766) = 3.694e-7 s for R₀ = 0.15 mm
-    // (the file's mean radius is within 0.3 % of it).
-    assert!((st.dt / 3.694e-7 - 1.0).abs() < 5e-3, "dt {:e} s", st.dt);
+    // The peers' deck step: 0.1 π 0.9 R₀ √(ρ/G)/(0.1631 ν + 0.8766) = 3.6945e-7 s for R₀ = 0.15 mm;
+    // the file's smallest radius, 0.13506 mm, is 0.9 R₀ within 0.05 %, and so is the step.
+    assert!((st.dt / 3.6945e-7 - 1.0).abs() < 5e-4, "dt {:e} s", st.dt);
     let (grain, atom) = (&st.particles, &data.atoms[0]);
     assert_eq!(grain.radius[0], 0.5 * atom.diameter);
     assert_eq!(grain.velocity[0], atom.velocity);
