@@ -269,8 +269,8 @@ pub fn write_scene(data: &LammpsData, out: &Path) -> Result<ImportedScene, Lammp
          // periodic on x, y and z. The material and step are the peers' benchmark workload\n\
          // (../shared/bench/peers/README.md): Hertz normal law with restitution 0.5, Mindlin tangential\n\
          // springs with history, friction 0.5, E = 1e8 Pa, ν = 0.3, the grains' mean density;\n\
-         // Δt = 0.1 × the Rayleigh step of the smallest grain (r = {r_min:e} m), skin 0.5 R₀\n\
-         // (R₀ = {r0:e} m, the mean radius), 2 000 steps. Each grain keeps the file's diameter,\n\
+         // Δt = 0.1 × the Rayleigh step of the smallest grain (r = {r_min:.4e} m), skin 0.5 R₀\n\
+         // (R₀ = {r0:.4e} m, the mean radius), 2 000 steps. Each grain keeps the file's diameter,\n\
          // density and velocities.\n\
          (\n    version: 1,\n    name: {name:?},\n    description: {description:?},\n    seed: 1,\n    materials: [\n        {grain},\n    ],\n    \
          packings: [\n        LammpsData(file: {file:?}, material: \"grain\"),\n    ],\n    time_step: Absolute({dt:e}),\n    \

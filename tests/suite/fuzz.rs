@@ -788,7 +788,7 @@ fn mutated_lammps_data_files_are_refused_or_stepped_never_a_panic_or_a_hang() {
     // consistent), then mutated as the scenes are: numbers replaced by the special values,
     // words and lines dropped or repeated. An accepted mutant becomes a periodic state and takes
     // a few steps (a malformed box must be refused by the state check, not crash the grid).
-    let full = std::fs::read_to_string(root().join("tests/data/lammps_start_1000.data")).unwrap();
+    let full = std::fs::read_to_string(root().join("assets/peer_start_1000.data")).unwrap();
     let mut seed = String::new();
     let mut in_section = false;
     for line in full.lines() {

@@ -10,7 +10,7 @@ use shearlab::io::lammps_data::LammpsData;
 
 use crate::common::*;
 
-const PEER_DATA: &str = "tests/data/lammps_start_1000.data";
+const PEER_DATA: &str = "assets/peer_start_1000.data";
 
 /// An oblique frictional, damped impact of two unequal grains at `offset` in a periodic cube
 /// [0, 4 mm)³, with velocities that carry grain b across the face x = 4 mm during the contact
@@ -65,7 +65,7 @@ fn a_collision_across_a_periodic_face_equals_the_same_collision_inside_the_box()
 
 #[test]
 fn the_peers_packing_has_the_contacts_an_independent_periodic_search_finds() {
-    // The LAMMPS data file the peers step (tests/data/README.md). Its 2 822 touching pairs were
+    // The LAMMPS data file the peers step (scenes/peer_packing.ron says where it comes from). Its 2 822 touching pairs were
     // counted by scipy's periodic cKDTree when the file was made; the cell grid with wrapped
     // neighbour cells and the minimum image must find exactly those (a missing image loses the
     // pairs across the six faces, ~15 % of them here; a doubled one counts them twice).
