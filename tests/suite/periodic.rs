@@ -179,3 +179,48 @@ fn an_imported_lammps_file_becomes_a_scene_that_runs_its_grains() {
     assert_eq!(grain.velocity[0], atom.velocity);
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn an_rev_across_periodic_faces_equals_the_same_rev_moved_into_the_middle() {
+    // The REV of the grain nearest a corner of the box spans three faces: its members are the
+    // nearest images. Shifting the whole periodic packing (both states) by half a box on every
+    // axis and wrapping moves that REV into the middle, where no image is needed; the members,
+    // the Cauchy stress, the couple stress and the displacement gradient must not change.
+    // Tolerance: the shifted coordinates differ by ~L/2 = 1.4 mm, so every branch vector carries
+    // ~ε · 1.4 mm ≈ 3e-19 m of round-off against grain sizes of 3e-4 m: 1e-9 relative is far above
+    // it, and a missing image (a member lost, a branch vector off by L) is O(1).
+    use shearlab::analysis::homogenisation::{FieldContext, d50};
+    let mut sim = Simulation::new(stirred_peer_packing(0.2), 1).unwrap();
+    let reference = sim.state.clone();
+    sim.run_steps(300).unwrap();
+    let current = sim.state.clone();
+    let b = current.periodic;
+    let corner = (0..current.particles.len())
+        .min_by(|&i, &j| {
+            let d = |k: usize| b.min_image(current.particles.position[k] - b.lo).norm();
+            d(i).total_cmp(&d(j))
+        })
+        .unwrap();
+    let d_r = 4.0 * d50(&current);
+    let x = current.particles.position[corner] - b.lo;
+    let crosses = (0..3).filter(|&a| x[a].min(b.length(a) - x[a]) < 0.5 * d_r).count();
+    assert_eq!(crosses, 3, "the corner grain's REV does not cross three faces");
+    let shift = |st: &SimState| {
+        let mut s = st.clone();
+        let half = (b.hi - b.lo) * 0.5;
+        s.particles.position.iter_mut().for_each(|x| *x = b.wrap(*x + half));
+        s
+    };
+    let (reference_s, current_s) = (shift(&reference), shift(&current));
+    let a = FieldContext::new(&reference, &current, d_r).evaluate(corner, d_r).unwrap();
+    let m = FieldContext::new(&reference_s, &current_s, d_r).evaluate(corner, d_r).unwrap();
+    assert!(a.rev.members.len() > 20, "{} members", a.rev.members.len());
+    assert_eq!(a.rev.members, m.rev.members, "the members changed with the shift");
+    let close = |p: &nalgebra::Matrix3<f64>, q: &nalgebra::Matrix3<f64>, what: &str| {
+        let scale = p.norm().max(q.norm());
+        assert!(scale > 0.0 && (p - q).norm() <= 1e-9 * scale, "{what}: {p} against {q}");
+    };
+    close(&a.stress.cauchy, &m.stress.cauchy, "Cauchy stress");
+    close(&a.stress.couple, &m.stress.couple, "couple stress");
+    close(&a.kinematics.grad_u, &m.kinematics.grad_u, "displacement gradient");
+}

@@ -65,7 +65,11 @@ impl<'a> FieldContext<'a> {
         let reference_geometry = if self.same_positions {
             rev.geometry.clone()
         } else {
-            rev.geometry.carried(x0, &current.particles.radius, centre, d_r, &rev.members)?
+            let x0 = match x0.get(centre) {
+                Some(c) => super::rev::unwrapped_around(&reference.periodic, x0, c),
+                None => std::borrow::Cow::Borrowed(&x0[..]),
+            };
+            rev.geometry.carried(&x0, &current.particles.radius, centre, d_r, &rev.members)?
         };
         let kinematics = rev_kinematics_in(current, &rev, &reference_geometry, x0, phi0)?;
         let particles = particle_stresses(loads, &rev);

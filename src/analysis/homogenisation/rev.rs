@@ -6,7 +6,9 @@ use nalgebra::Vector3;
 use rapier3d_f64::math::Vector;
 use rapier3d_f64::parry::transformation::try_convex_hull;
 
-use crate::dem::SimState;
+use std::borrow::Cow;
+
+use crate::dem::{Periodic, SimState};
 use thiserror::Error;
 
 /// Why an REV has no well-defined averages.
@@ -28,10 +30,17 @@ pub enum RevError {
     BadDiameter { centre: usize, diameter: f64 },
     #[error("REV of grain {centre}: solid fraction ν_R = {solid_fraction:e}; the grains have no volume inside the hull")]
     NoSolid { centre: usize, solid_fraction: f64 },
-    #[error(
-        "REV of grain {centre}: its sphere (d_R/2 = {radius:e} m) crosses the periodic box's face on {axis}; REVs across periodic faces are not built yet"
-    )]
-    CrossesPeriodicFace { centre: usize, radius: f64, axis: &'static str },
+}
+
+/// `positions` with every particle moved to its periodic image nearest `centre` (m): an REV
+/// that crosses a face of a periodic box sees its members as one connected cloud. Borrowed
+/// unchanged when `box_` has no periodic axis. O(N): one copy per REV in a periodic state.
+pub fn unwrapped_around<'a>(box_: &Periodic, positions: &'a [Vector3<f64>], centre: &Vector3<f64>) -> Cow<'a, [Vector3<f64>]> {
+    if !box_.any() {
+        return Cow::Borrowed(positions);
+    }
+    let image = box_.image();
+    Cow::Owned(positions.iter().map(|x| centre + image.min_image(x - centre)).collect())
 }
 
 /// What every grain touches or is bonded to, and which particles are grains: built once per
@@ -47,7 +56,8 @@ pub struct ContactIndex {
     /// Whether a particle is a grain: membrane nodes are not (they never join an REV; their
     /// contacts with grains are loads from outside).
     pub(crate) grain: Vec<bool>,
-    /// Cell grid of the positions the index was built on, for the member search.
+    /// Cell grid of the positions the index was built on, for the member search (not built
+    /// for a periodic state: its members are searched among the images, [`unwrapped_around`]).
     grid: Option<Grid>,
 }
 
@@ -82,7 +92,7 @@ impl ContactIndex {
     /// `cell` (m): member searches of radius ≤ `cell` then visit 27 cells instead of all grains.
     pub fn with_grid(state: &SimState, cell: f64) -> Self {
         let mut idx = Self::new(state);
-        if cell.is_finite() && cell > 0.0 {
+        if cell.is_finite() && cell > 0.0 && !state.periodic.any() {
             idx.grid = Grid::new(&state.particles.position, cell);
         }
         idx
@@ -225,15 +235,9 @@ pub fn build_rev_indexed(state: &SimState, index: &ContactIndex, centre: usize, 
     if !(d_r.is_finite() && d_r > 0.0) {
         return Err(RevError::BadDiameter { centre, diameter: d_r });
     }
-    // Inside a periodic box an REV that stays clear of the faces sees every member as it
-    // stands (grains stray at most half a skin outside between rebuilds, and then count as
-    // what they are: the same grains); one that crosses a face would need the images.
-    let b = &state.periodic;
-    let x = p.position[centre];
-    if let Some(a) = (0..3).find(|&a| b.axes[a] && (x[a] - 0.5 * d_r < b.lo[a] || x[a] + 0.5 * d_r > b.hi[a])) {
-        return Err(RevError::CrossesPeriodicFace { centre, radius: 0.5 * d_r, axis: ["x", "y", "z"][a] });
-    }
-    let members = index.members(&p.position, &p.position[centre], 0.5 * d_r);
+    // In a periodic box the members and the hull are those of the images nearest the centre.
+    let positions = unwrapped_around(&state.periodic, &p.position, &p.position[centre]);
+    let members = index.members(&positions, &positions[centre], 0.5 * d_r);
     let inside = |i: usize| members.binary_search(&i).is_ok();
     let mut contacts: Vec<usize> = members.iter().flat_map(|&m| index.pairs[m].iter().map(|&k| k as usize)).collect();
     contacts.sort_unstable();
@@ -258,7 +262,7 @@ pub fn build_rev_indexed(state: &SimState, index: &ContactIndex, centre: usize, 
     boundary.extend(wall_contacts.iter().map(|&k| state.wall_contacts[k].grain as usize));
     boundary.sort_unstable();
     boundary.dedup();
-    let geometry = RevGeometry::new(&p.position, &p.radius, centre, d_r, &members)?;
+    let geometry = RevGeometry::new(&positions, &p.radius, centre, d_r, &members)?;
     if boundary.is_empty() {
         return Err(RevError::NoBoundary { centre, count: members.len() });
     }
