@@ -503,25 +503,28 @@ fn run(cli: Cli) -> Result<()> {
                 "N", "threads", "steps", "wall [s]", "particle-steps/s", "contacts", "rebuilds", "bitwise=1T"
             );
             let mut all = vec![];
-            let mut workloads: Vec<(String, Box<dyn Fn() -> Result<Vec<shearlab::app::bench::BenchRow>>>)> = vec![];
-            if data.is_empty() {
-                for n in sizes {
-                    let threads = threads.clone();
-                    workloads.push((format!("benchmark at N = {n}"), Box::new(move || Ok(shearlab::app::bench::run(n, steps, &threads)?))));
-                }
+            // The walled packings of --sizes, or the data files instead.
+            enum Workload {
+                Walled(usize),
+                Data(PathBuf),
             }
-            for file in data {
-                let threads = threads.clone();
-                workloads.push((
-                    format!("benchmark of {}", file.display()),
-                    Box::new(move || {
-                        let st = shearlab::app::bench::data_state(&shearlab::io::lammps_data::LammpsData::load(&file)?);
-                        Ok(shearlab::app::bench::run_state(&st, 1, steps, &threads)?)
-                    }),
-                ));
-            }
-            for (what, run) in workloads {
-                for row in run().with_context(|| what.clone())? {
+            let workloads: Vec<Workload> = if data.is_empty() {
+                sizes.into_iter().map(Workload::Walled).collect()
+            } else {
+                data.into_iter().map(Workload::Data).collect()
+            };
+            for workload in workloads {
+                let rows = match &workload {
+                    Workload::Walled(n) => {
+                        shearlab::app::bench::run(*n, steps, &threads).with_context(|| format!("benchmark at N = {n}"))?
+                    }
+                    Workload::Data(file) => {
+                        let st = shearlab::app::bench::data_state(&shearlab::io::lammps_data::LammpsData::load(file)?);
+                        shearlab::app::bench::run_state(&st, 1, steps, &threads)
+                            .with_context(|| format!("benchmark of {}", file.display()))?
+                    }
+                };
+                for row in rows {
                     let same = row.matches_one_thread.map_or("-".to_string(), |b| if b { "yes".into() } else { "NO".into() });
                     println!(
                         "{:>8} {:>7} {:>7} {:>10.3} {:>16.3e} {:>9.2} {:>9} {:>10}",

@@ -12,9 +12,9 @@ use serde::Serialize;
 
 use crate::dem::material::{Material, NormalDamping, TangentialStiffness};
 use crate::dem::timestep::rayleigh_step;
-use crate::dem::{SimError, SimState, Simulation};
+use crate::dem::{Periodic, SimError, SimState, Simulation};
 use crate::io::lammps_data::LammpsData;
-use crate::prep::packing::{box_of_walls, random_dense_packing};
+use crate::prep::packing::{box_of_walls, random_dense_packing, space_order};
 
 /// One measured row.
 #[derive(Debug, Clone, Serialize)]
@@ -72,32 +72,23 @@ pub fn bench_state(n: usize, seed: u64) -> SimState {
 /// the file's grains and velocities in its box, periodic on all three axes, the benchmark
 /// material ([`bench_material`], each grain with the file's density), Δt = 0.1 × the Rayleigh
 /// step of the smallest grain and skin 0.5 R₀, R₀ the mean radius (the peers' decks take
-/// 0.9 R₀ for the smallest radius of R₀ ± 10 %: 3.694e-7 s and 7.5e-5 m for R₀ = 0.15 mm). The grains are renumbered in space order, as LAMMPS'
-/// `atom_modify sort` (on by default) keeps its atoms.
+/// 0.9 R₀ for the smallest radius of R₀ ± 10 %: 3.694e-7 s and 7.5e-5 m for R₀ = 0.15 mm).
+/// The grains are renumbered in space order ([`space_order`]), as LAMMPS' `atom_modify sort`
+/// (on by default) keeps its atoms.
 pub fn data_state(data: &LammpsData) -> SimState {
     let materials = bench_material();
-    let n = data.atoms.len().max(1) as f64;
-    let r0 = data.atoms.iter().map(|a| 0.5 * a.diameter).sum::<f64>() / n;
-    let r_min = data.atoms.iter().map(|a| 0.5 * a.diameter).fold(f64::INFINITY, f64::min);
+    let r0 = data.mean_radius();
     let g = materials[0].shear_modulus();
-    let dt = 0.1 * rayleigh_step(r_min, materials[0].density, g, materials[0].poisson_ratio);
-    let mut st = data.to_state(materials, dt, 0.5 * r0, [true; 3], 1);
-    let p = &st.particles;
-    let h = 2.0 * r0;
-    let key = |x: &nalgebra::Vector3<f64>| {
-        let c = x - st.periodic.lo;
-        ((c.z / h) as u64, (c.y / h) as u64, (c.x / h) as u64)
+    let dt = 0.1 * rayleigh_step(data.smallest_radius(), materials[0].density, g, materials[0].poisson_ratio);
+    let box_ = Periodic::cube(data.lo, data.hi);
+    let wrapped: Vec<_> = data.atoms.iter().map(|a| box_.wrap(a.position)).collect();
+    let sorted = LammpsData {
+        path: data.path.clone(),
+        lo: data.lo,
+        hi: data.hi,
+        atoms: space_order(&wrapped, data.lo, 2.0 * r0).into_iter().map(|i| data.atoms[i].clone()).collect(),
     };
-    let mut order: Vec<usize> = (0..p.len()).collect();
-    order.sort_by(|&a, &b| key(&p.position[a]).cmp(&key(&p.position[b])).then(a.cmp(&b)));
-    let mut sorted = crate::dem::Particles::default();
-    for &i in &order {
-        let k = sorted.push(p.position[i], p.radius[i], p.mass[i] / (4.0 / 3.0 * std::f64::consts::PI * p.radius[i].powi(3)), 0);
-        sorted.velocity[k] = p.velocity[i];
-        sorted.angular_velocity[k] = p.angular_velocity[i];
-    }
-    st.particles = sorted;
-    st
+    sorted.to_state(materials, dt, 0.5 * r0, [true; 3], 1)
 }
 
 /// Runs `steps` timed steps (after 20 untimed warm-up steps) for each thread count on the

@@ -83,9 +83,10 @@ pub fn critical_time_step_under(state: &SimState, table: &PairTable, scheme: Das
         }
     }
     let mut max_overlap = vec![0.0f64; p.len()];
+    let image = state.periodic.image();
     for c in state.pairs.iter().filter(|c| c.state.touching) {
-        let d = p.radius[c.i as usize] + p.radius[c.j as usize]
-            - state.periodic.min_image(p.position[c.j as usize] - p.position[c.i as usize]).norm();
+        let d =
+            p.radius[c.i as usize] + p.radius[c.j as usize] - image.min_image(p.position[c.j as usize] - p.position[c.i as usize]).norm();
         max_overlap[c.i as usize] = max_overlap[c.i as usize].max(d);
         max_overlap[c.j as usize] = max_overlap[c.j as usize].max(d);
     }
@@ -258,10 +259,11 @@ pub fn network_limit(state: &SimState, table: &PairTable, wall_overlap: impl Fn(
         c_w[i] += d_t * w_t;
         z[i] += 1;
     };
+    let image = state.periodic.image();
     for c in state.pairs.iter().filter(|c| c.state.touching) {
         let (i, j) = (c.i as usize, c.j as usize);
         let (ri, rj) = (p.radius[i], p.radius[j]);
-        let delta = ri + rj - state.periodic.min_image(p.position[j] - p.position[i]).norm();
+        let delta = ri + rj - image.min_image(p.position[j] - p.position[i]).norm();
         if delta <= 0.0 {
             continue;
         }

@@ -150,30 +150,23 @@ impl LammpsData {
         if atoms.len() != n {
             return Err(err(count_line, format!("the header says {n} atoms, the Atoms section has {}", atoms.len())));
         }
-        let corner = |c: [Option<f64>; 3], what: &str| -> Result<Vector3<f64>, LammpsDataError> {
-            let mut v = Vector3::zeros();
-            for a in 0..3 {
-                v[a] = c[a].ok_or_else(|| LammpsDataError {
-                    file: path.into(),
-                    line: None,
-                    message: format!("no '{0}lo {0}hi' header line ({what})", ["x", "y", "z"][a]),
-                })?;
-            }
-            Ok(v)
-        };
-        let (lo, hi) = (corner(lo, "box")?, corner(hi, "box")?);
+        // A fault of the whole file, with no one line to name.
+        let whole = |message: String| LammpsDataError { file: path.into(), line: None, message };
+        let (mut box_lo, mut box_hi) = (Vector3::zeros(), Vector3::zeros());
         for a in 0..3 {
-            if !(hi[a] > lo[a]) {
-                return Err(LammpsDataError {
-                    file: path.into(),
-                    line: None,
-                    message: format!("box on {}: hi {:e} m must exceed lo {:e} m", ["x", "y", "z"][a], hi[a], lo[a]),
-                });
+            let axis = ["x", "y", "z"][a];
+            let (Some(l), Some(h)) = (lo[a], hi[a]) else {
+                return Err(whole(format!("no '{axis}lo {axis}hi' header line (box)")));
+            };
+            if !(h > l) {
+                return Err(whole(format!("box on {axis}: hi {h:e} m must exceed lo {l:e} m")));
             }
+            (box_lo[a], box_hi[a]) = (l, h);
         }
+        let (lo, hi) = (box_lo, box_hi);
         atoms.sort_by_key(|a| a.id);
         if let Some(w) = atoms.windows(2).find(|w| w[0].id == w[1].id) {
-            return Err(LammpsDataError { file: path.into(), line: None, message: format!("Atoms: id {} appears twice", w[0].id) });
+            return Err(whole(format!("Atoms: id {} appears twice", w[0].id)));
         }
         for (no, id, v) in velocities {
             let Ok(k) = atoms.binary_search_by_key(&id, |a| a.id) else {
@@ -191,12 +184,28 @@ impl LammpsData {
     pub fn to_state(&self, materials: Vec<Material>, dt: f64, skin: f64, axes: [bool; 3], seed: u64) -> SimState {
         let mut st = SimState::new(materials, dt, skin, seed);
         st.periodic = Periodic { axes, lo: self.lo, hi: self.hi };
+        self.push_into(&mut st, 0);
+        st
+    }
+
+    /// Appends the atoms to `st` as grains of material `material`, each with its diameter,
+    /// density and velocities, wrapped into `st`'s periodic box.
+    pub fn push_into(&self, st: &mut SimState, material: u16) {
         for a in &self.atoms {
-            let i = st.particles.push(st.periodic.wrap(a.position), 0.5 * a.diameter, a.density, 0);
+            let i = st.particles.push(st.periodic.wrap(a.position), 0.5 * a.diameter, a.density, material);
             st.particles.velocity[i] = a.velocity;
             st.particles.angular_velocity[i] = a.angular_velocity;
         }
-        st
+    }
+
+    /// The mean radius R₀, m (NaN without atoms).
+    pub fn mean_radius(&self) -> f64 {
+        self.atoms.iter().map(|a| 0.5 * a.diameter).sum::<f64>() / self.atoms.len() as f64
+    }
+
+    /// The smallest radius, m (∞ without atoms).
+    pub fn smallest_radius(&self) -> f64 {
+        self.atoms.iter().map(|a| 0.5 * a.diameter).fold(f64::INFINITY, f64::min)
     }
 }
 
@@ -239,12 +248,10 @@ pub fn write_scene(data: &LammpsData, out: &Path) -> Result<ImportedScene, Lammp
     if data.atoms.is_empty() {
         return Err(LammpsDataError { file: data.path.clone(), line: None, message: "no atoms to import".into() });
     }
-    let n = data.atoms.len() as f64;
-    let r0 = data.atoms.iter().map(|a| 0.5 * a.diameter).sum::<f64>() / n;
-    let density = data.atoms.iter().map(|a| a.density).sum::<f64>() / n;
+    let (r0, r_min) = (data.mean_radius(), data.smallest_radius());
+    let density = data.atoms.iter().map(|a| a.density).sum::<f64>() / data.atoms.len() as f64;
     let (e, nu) = (1e8, 0.3);
     let g = e / (2.0 * (1.0 + nu));
-    let r_min = data.atoms.iter().map(|a| 0.5 * a.diameter).fold(f64::INFINITY, f64::min);
     let dt = 0.1 * crate::dem::timestep::rayleigh_step(r_min, density, g, nu);
     let lengths = data.hi - data.lo;
     let solid: f64 = data.atoms.iter().map(|a| std::f64::consts::PI / 6.0 * a.diameter.powi(3)).sum();

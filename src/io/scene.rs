@@ -1077,12 +1077,14 @@ impl Scene {
                 PackingSpec::LammpsData { file, material, periodic } => {
                     self.material_index(material, "material", occurrence, format!("packings[{k}].material"))?;
                     occurrence += 1;
+                    // The `file:` keys before this one are the earlier LammpsData packings'.
+                    let nth = f.packings[..k].iter().filter(|p| matches!(p, PackingSpec::LammpsData { .. })).count();
                     let data =
-                        self.lammps_data(file).map_err(|e| self.error_at("file", 0, format!("packings[{k}].file"), e.to_string()))?;
+                        self.lammps_data(file).map_err(|e| self.error_at("file", nth, format!("packings[{k}].file"), e.to_string()))?;
                     if data.atoms.len() > MAX_GRAINS {
                         return Err(self.error_at(
                             "file",
-                            0,
+                            nth,
                             format!("packings[{k}].file"),
                             format!("{} atoms: above the bound of {MAX_GRAINS} grains", data.atoms.len()),
                         ));
@@ -1615,17 +1617,14 @@ impl Scene {
                     }
                 }
                 PackingSpec::LammpsData { file, material, periodic } => {
+                    // Read again (the check read it too): only a file changed since the check fails here.
                     let data = self.lammps_data(file).map_err(|e| self.error_at("file", 0, "packings.file".into(), e.to_string()))?;
                     let mat = find(material);
                     let axes = [periodic.0, periodic.1, periodic.2];
                     if axes.iter().any(|&a| a) {
                         st.periodic = crate::dem::Periodic { axes, lo: data.lo, hi: data.hi };
                     }
-                    for a in &data.atoms {
-                        let i = st.particles.push(st.periodic.wrap(a.position), 0.5 * a.diameter, a.density, mat);
-                        st.particles.velocity[i] = a.velocity;
-                        st.particles.angular_velocity[i] = a.angular_velocity;
-                    }
+                    data.push_into(&mut st, mat);
                 }
             }
         }

@@ -126,15 +126,24 @@ pub fn random_dense_packing(
             break;
         }
     }
-    // Number grains in space order (z, then y, then x slabs of one diameter), so grains that
-    // touch are near in memory, as in the lattice packing.
-    let h = 2.0 * r0;
-    let key = |p: &Vector3<f64>| ((p.z / h) as u64, (p.y / h) as u64, (p.x / h) as u64);
-    let mut order: Vec<usize> = (0..n).collect();
-    order.sort_by(|&a, &b| key(&x[a]).cmp(&key(&x[b])).then(a.cmp(&b)));
+    // Number grains in space order, so grains that touch are near in memory, as in the
+    // lattice packing.
+    let order = space_order(&x, Vector3::zeros(), 2.0 * r0);
     let x = order.iter().map(|&i| x[i]).collect();
     let radii = order.iter().map(|&i| radii[i]).collect();
     (x, radii, side, worst, sweeps)
+}
+
+/// The indices of `positions` in space order: by slabs of thickness `h` (m) in z from `origin`
+/// (m), then in y, then in x, ties by index. Grains that touch end up near each other in memory.
+pub fn space_order(positions: &[Vector3<f64>], origin: Vector3<f64>, h: f64) -> Vec<usize> {
+    let key = |p: &Vector3<f64>| {
+        let c = p - origin;
+        ((c.z / h) as u64, (c.y / h) as u64, (c.x / h) as u64)
+    };
+    let mut order: Vec<usize> = (0..positions.len()).collect();
+    order.sort_by(|&a, &b| key(&positions[a]).cmp(&key(&positions[b])).then(a.cmp(&b)));
+    order
 }
 
 /// Moves a centre back into [r, side − r]³.

@@ -65,10 +65,7 @@ impl<'a> FieldContext<'a> {
         let reference_geometry = if self.same_positions {
             rev.geometry.clone()
         } else {
-            let x0 = match x0.get(centre) {
-                Some(c) => super::rev::unwrapped_around(&reference.periodic, x0, c),
-                None => std::borrow::Cow::Borrowed(&x0[..]),
-            };
+            let x0 = super::rev::unwrapped_around(&reference.periodic, x0, centre);
             rev.geometry.carried(&x0, &current.particles.radius, centre, d_r, &rev.members)?
         };
         let kinematics = rev_kinematics_in(current, &rev, &reference_geometry, x0, phi0)?;

@@ -66,11 +66,7 @@ pub fn rev_kinematics(
     reference_position: &[Vector3<f64>],
     reference_rotation: &[Vector3<f64>],
 ) -> Result<RevKinematics, RevError> {
-    // A reference shorter than the state is refused by `carried` (no position), not here.
-    let x0 = match reference_position.get(rev.centre) {
-        Some(c) => super::rev::unwrapped_around(&state.periodic, reference_position, c),
-        None => std::borrow::Cow::Borrowed(reference_position),
-    };
+    let x0 = super::rev::unwrapped_around(&state.periodic, reference_position, rev.centre);
     let geometry = rev.geometry.carried(&x0, &state.particles.radius, rev.centre, rev.diameter, &rev.members)?;
     rev_kinematics_in(state, rev, &geometry, reference_position, reference_rotation)
 }

@@ -2,11 +2,11 @@
 //! and the geometry of one configuration — centroid, hull volume V_R, the hull's surface shares
 //! A_P n, inside fractions and partial volumes V_P(i)R.
 
+use std::borrow::Cow;
+
 use nalgebra::Vector3;
 use rapier3d_f64::math::Vector;
 use rapier3d_f64::parry::transformation::try_convex_hull;
-
-use std::borrow::Cow;
 
 use crate::dem::{Periodic, SimState};
 use thiserror::Error;
@@ -32,15 +32,16 @@ pub enum RevError {
     NoSolid { centre: usize, solid_fraction: f64 },
 }
 
-/// `positions` with every particle moved to its periodic image nearest `centre` (m): an REV
-/// that crosses a face of a periodic box sees its members as one connected cloud. Borrowed
-/// unchanged when `box_` has no periodic axis. O(N): one copy per REV in a periodic state.
-pub fn unwrapped_around<'a>(box_: &Periodic, positions: &'a [Vector3<f64>], centre: &Vector3<f64>) -> Cow<'a, [Vector3<f64>]> {
-    if !box_.any() {
+/// `positions` with every particle moved to its periodic image nearest particle `centre`'s: an
+/// REV that crosses a face of a periodic box sees its members as one connected cloud. Borrowed
+/// unchanged when `box_` has no periodic axis or `centre` is out of range (the caller's
+/// position checks then name the fault). O(N): one copy per REV in a periodic state.
+pub fn unwrapped_around<'a>(box_: &Periodic, positions: &'a [Vector3<f64>], centre: usize) -> Cow<'a, [Vector3<f64>]> {
+    let Some(c) = positions.get(centre).filter(|_| box_.any()) else {
         return Cow::Borrowed(positions);
-    }
+    };
     let image = box_.image();
-    Cow::Owned(positions.iter().map(|x| centre + image.min_image(x - centre)).collect())
+    Cow::Owned(positions.iter().map(|x| c + image.min_image(x - c)).collect())
 }
 
 /// What every grain touches or is bonded to, and which particles are grains: built once per
@@ -236,7 +237,7 @@ pub fn build_rev_indexed(state: &SimState, index: &ContactIndex, centre: usize, 
         return Err(RevError::BadDiameter { centre, diameter: d_r });
     }
     // In a periodic box the members and the hull are those of the images nearest the centre.
-    let positions = unwrapped_around(&state.periodic, &p.position, &p.position[centre]);
+    let positions = unwrapped_around(&state.periodic, &p.position, centre);
     let members = index.members(&positions, &positions[centre], 0.5 * d_r);
     let inside = |i: usize| members.binary_search(&i).is_ok();
     let mut contacts: Vec<usize> = members.iter().flat_map(|&m| index.pairs[m].iter().map(|&k| k as usize)).collect();
