@@ -219,10 +219,55 @@ enum Command {
         #[command(subcommand)]
         what: ImportCommand,
     },
+    /// Write a scene for another code.
+    Export {
+        #[command(subcommand)]
+        what: ExportCommand,
+    },
+}
+
+#[derive(Subcommand)]
+enum ExportCommand {
+    /// A LAMMPS data file and input deck (DIR/data.lmp, DIR/in.shearlab) that step the scene's
+    /// grains, walls and platens with the same laws as far as LAMMPS' pair granular allows, the
+    /// remaining physics differences listed in the deck's header; the deck dumps into DIR/dumps/
+    /// what `shearlab import lammps` reads.
+    Lammps {
+        scene: PathBuf,
+        #[arg(long)]
+        out: PathBuf,
+        /// Export this saved state of the scene's run (e.g. RUN/states/state_<step>.json, the
+        /// start of loading) instead of the scene's initial state.
+        #[arg(long)]
+        state: Option<PathBuf>,
+        /// Steps to run (default: the rest of the scene's duration).
+        #[arg(long)]
+        steps: Option<u64>,
+        /// Dump every K steps (default: the scene's output interval).
+        #[arg(long)]
+        dump_every: Option<u64>,
+    },
 }
 
 #[derive(Subcommand)]
 enum ImportCommand {
+    /// LAMMPS dumps (per-atom `dump custom` files, and per-pair `dump local` files with the
+    /// contact forces, as the exported deck writes them) into RUN_DIR/states/, for homogenise,
+    /// band, study, --rrd recordings and the lab's replay.
+    Lammps {
+        /// Per-atom dumps (columns id type radius mass x y z vx vy vz [omegax.. fx.. tqx..]).
+        #[arg(required = true)]
+        atoms: Vec<PathBuf>,
+        /// Contact dumps, one per atom dump (default: each atom dump's name with `atoms`
+        /// replaced by `pairs`, where that file exists).
+        #[arg(long, num_args = 1..)]
+        pairs: Vec<PathBuf>,
+        /// The scene the deck was exported from: materials, walls and the step.
+        #[arg(long)]
+        scene: Option<PathBuf>,
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// A LAMMPS data file (atom_style sphere, units si): writes a scene that runs its grains in
     /// its box, periodic on every axis, with the peers' benchmark material.
     LammpsData {
@@ -487,6 +532,27 @@ fn run(cli: Cli) -> Result<()> {
             }
             let files = write_impact_suite(&out, &rows).with_context(|| format!("writing into {}", out.display()))?;
             println!("wrote {} into {}", files.join(", "), out.display());
+            Ok(())
+        }
+        Command::Import { what: ImportCommand::Lammps { atoms, pairs, scene, out } } => {
+            let scene = scene.map(|s| shearlab::io::scene::Scene::load(&s)).transpose()?;
+            let imported = shearlab::io::lammps_dump::import(&atoms, &pairs, scene.as_ref(), &out).map_err(anyhow::Error::msg)?;
+            let with_contacts = imported.contacts.iter().filter(|c| c.is_some()).count();
+            println!(
+                "wrote {} states of {} grains into {}/states ({} with contacts{})",
+                imported.states.len(),
+                imported.atoms,
+                out.display(),
+                with_contacts,
+                if imported.with_scene { "" } else { "; no --scene: placeholder materials, no walls" }
+            );
+            Ok(())
+        }
+        Command::Export { what: ExportCommand::Lammps { scene, out, state, steps, dump_every } } => {
+            let scene_file = shearlab::io::scene::Scene::load(&scene)?;
+            let state = state.map(|p| shearlab::io::run_files::read_state(&p)).transpose().map_err(anyhow::Error::msg)?;
+            let export = shearlab::io::lammps_deck::export(&scene_file, state, &out, steps, dump_every).map_err(anyhow::Error::msg)?;
+            println!("{}", export.describe());
             Ok(())
         }
         Command::Import { what: ImportCommand::LammpsData { file, out } } => {

@@ -460,14 +460,15 @@ fn eval_pair(view: View, table: &PairTable, c: &mut PairContact, dt: f64) -> Opt
     // point (MODEL.md §2 uses r_i n, `LeverArm::Radius`; with it a frictional pair gains
     // δ n × f_t of angular momentum per step, see the momentum test).
     let (bi, bj) = (view.lever_arm.branch(ri, delta), view.lever_arm.branch(rj, delta));
+    let (ui, uj) = (view.lever_arm.velocity_branch(ri, delta), view.lever_arm.velocity_branch(rj, delta));
     let k = ContactKinematics {
         n,
         delta,
         r_star: ri * rj / sum,
         m_star: effective_mass(view, i, j),
         // (4.6) in kinematically exact form: v_c = v_i − v_j + (b_i ω_i + b_j ω_j) × n.
-        v_c: view.v[i] - view.v[j] + (view.w[i] * bi + view.w[j] * bj).cross(&n),
-        v_c_end: view.v_end[i] - view.v_end[j] + (view.w_end[i] * bi + view.w_end[j] * bj).cross(&n),
+        v_c: view.v[i] - view.v[j] + (view.w[i] * ui + view.w[j] * uj).cross(&n),
+        v_c_end: view.v_end[i] - view.v_end[j] + (view.w_end[i] * ui + view.w_end[j] * uj).cross(&n),
         omega_rel: view.w[i] - view.w[j],
         omega_rel_end: view.w_end[i] - view.w_end[j],
     };
@@ -515,14 +516,15 @@ fn eval_wall(
     };
     let wall = &walls[k];
     let n = hit.normal;
-    let b = view.lever_arm.branch(view.r[a], hit.overlap);
+    let b = view.lever_arm.wall_branch(view.r[a], hit.overlap);
+    let u = view.lever_arm.velocity_branch(view.r[a], hit.overlap);
     let kin = ContactKinematics {
         n,
         delta: hit.overlap,
         r_star: view.wall_radius.r_star(view.r[a]),
         m_star: view.m[a],
-        v_c: view.v[a] - wall.velocity + (view.w[a] * b).cross(&n),
-        v_c_end: view.v_end[a] - wall.velocity + (view.w_end[a] * b).cross(&n),
+        v_c: view.v[a] - wall.velocity + (view.w[a] * u).cross(&n),
+        v_c_end: view.v_end[a] - wall.velocity + (view.w_end[a] * u).cross(&n),
         omega_rel: view.w[a],
         omega_rel_end: view.w_end[a],
     };
@@ -1627,7 +1629,7 @@ impl Simulation {
                     continue;
                 };
                 let n = hit.normal;
-                let b = self.state.lever_arm.branch(p.radius[i], hit.overlap);
+                let b = self.state.lever_arm.velocity_branch(p.radius[i], hit.overlap);
                 let v_c = p.velocity[i] - self.state.walls[k].velocity + (p.angular_velocity[i] * b).cross(&n);
                 probe.tangential_displacement += (v_c - n * n.dot(&v_c)) * dt;
                 let w = p.angular_velocity[i] * dt;
@@ -1643,7 +1645,7 @@ impl Simulation {
             }
             let n = d / dist;
             let arm = self.state.lever_arm;
-            let (bi, bj) = (arm.branch(p.radius[i], delta), arm.branch(p.radius[j], delta));
+            let (bi, bj) = (arm.velocity_branch(p.radius[i], delta), arm.velocity_branch(p.radius[j], delta));
             let v_c = p.velocity[i] - p.velocity[j] + (p.angular_velocity[i] * bi + p.angular_velocity[j] * bj).cross(&n);
             probe.tangential_displacement += (v_c - n * n.dot(&v_c)) * dt;
             let w = (p.angular_velocity[i] - p.angular_velocity[j]) * dt;

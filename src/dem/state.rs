@@ -135,21 +135,45 @@ pub struct SimState {
 pub enum LeverArm {
     /// b = r − δ/2: both bodies use the middle of the overlap, one common contact point, so an
     /// isolated frictional pair conserves angular momentum to round-off (the `invariants`
-    /// test); LAMMPS' `pair granular` does the same (`dist_to_contact = radi - 0.5*delta`).
+    /// test). LAMMPS' `pair granular` takes the same torque arm (`dist_to_contact = radi -
+    /// 0.5*delta`) but r in the velocity ([`LeverArm::Lammps`]).
     #[default]
     MidOverlap,
     /// b = r: the thesis's l_c = r_i n (MODEL.md §2). The two bodies' contact points differ by
     /// δ n, and a frictional pair gains δ n × f_t of angular momentum per step.
     Radius,
+    /// LAMMPS' own mix (src/GRANULAR/pair_granular.cpp and fix_wall_gran.cpp, 29 Sep 2021 to
+    /// 2023): r in the contact-point velocity, r − δ/2 in a grain pair's torque and r in a
+    /// wall's. For stepping a packing exactly as LAMMPS does (`shearlab export lammps`, the
+    /// cross-validation test); it neither conserves angular momentum nor follows the thesis.
+    Lammps,
 }
 
 impl LeverArm {
-    /// b (m) of a body of radius `r` (m) at overlap `delta` (m).
+    /// The torque arm b (m) of a body of radius `r` (m) in a grain pair at overlap `delta` (m).
     #[inline(always)]
     pub fn branch(self, r: f64, delta: f64) -> f64 {
         match self {
-            LeverArm::MidOverlap => r - 0.5 * delta,
+            LeverArm::MidOverlap | LeverArm::Lammps => r - 0.5 * delta,
             LeverArm::Radius => r,
+        }
+    }
+
+    /// The arm b (m) in the contact-point velocity (b_i ω_i + b_j ω_j) × n, pairs and walls.
+    #[inline(always)]
+    pub fn velocity_branch(self, r: f64, delta: f64) -> f64 {
+        match self {
+            LeverArm::Lammps => r,
+            arm => arm.branch(r, delta),
+        }
+    }
+
+    /// The torque arm b (m) of a grain of radius `r` (m) on a wall at overlap `delta` (m).
+    #[inline(always)]
+    pub fn wall_branch(self, r: f64, delta: f64) -> f64 {
+        match self {
+            LeverArm::Lammps => r,
+            arm => arm.branch(r, delta),
         }
     }
 }

@@ -16,6 +16,7 @@ mod golden;
 mod hertz;
 mod homogenise;
 mod invariants;
+mod lammps;
 mod layers;
 mod periodic;
 mod recording;

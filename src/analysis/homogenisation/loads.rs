@@ -131,7 +131,7 @@ impl<'a> LoadContext<'a> {
             let s = &c.state;
             let force = s.tangential_force - n * s.normal_force;
             // The branch the step's torque used (MODEL.md §2, `SimState::lever_arm`).
-            let branch = n * st.lever_arm.branch(p.radius[g], hit.overlap.max(0.0));
+            let branch = n * st.lever_arm.wall_branch(p.radius[g], hit.overlap.max(0.0));
             out.push(Interaction { partner: Partner::Wall(w), force, branch, couple: s.rolling_moment, bond_normal: None });
         }
         for &k in &self.index.bonds[g] {

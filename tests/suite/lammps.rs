@@ -1,0 +1,228 @@
+//! Cross-validation against LAMMPS (issue #17): the peers' 1000-grain periodic packing under
+//! the elastic Hertz–Mindlin law with Coulomb friction, exported by `shearlab export lammps`,
+//! stepped by Debian's `lmp` (29 Sep 2021; `.ci/run` installs it) and read back by `shearlab
+//! import lammps`, against the same scene stepped here.
+//!
+//! Tolerances:
+//! - **Per grain, steps 1–10.** Both codes evaluate the same expressions in a different order.
+//!   The overlap δ = r_i + r_j − |d| loses |d|/δ ≈ 10²–10³ of the position's relative
+//!   round-off (1e-16), so a contact force carries ~1e-13 of itself. LAMMPS also skips
+//!   rotating a tangential spring into the new tangent plane while its normal component is
+//!   below 1e-10 μ f_n / K_t (`frameupdate`, pair_granular.cpp), which leaves up to
+//!   1e-10 μ f_n ≤ 5e-11 f_n in a contact force. A grain sums ≈ 6 contacts, and its force is
+//!   compared against the largest contact force F of the packing: |ΔF_i| ≤ 6 · 6e-11 F ≈
+//!   4e-10 F, taken as 1e-9 F (the amplification of a dense packing over ten steps stays
+//!   below 2.5). Positions move by Δt² ΔF/m per step, far below 1e-12 of a radius.
+//! - **The stress of a region** ([`rev_stress`]'s Love–Weber sum over the contacts inside an
+//!   REV, from the LAMMPS state) against LAMMPS' `compute stress/atom` summed over the REV's
+//!   grains: the two differ by exactly half the branch dyads of the contacts that cross the
+//!   REV's boundary (each atom of a pair takes half of it in LAMMPS); with that share added
+//!   they agree to the round-off of a sum of dyads, 1e-12 of the largest entry.
+//! - **After 1 000 steps** ensemble quantities are compared within their own fluctuation:
+//!   kinetic energy and coordination within 3 standard deviations of their values over the
+//!   last 100 steps of the shearlab run. (Round-off grows chaotically in a dense packing; here
+//!   it had grown only to 1.4e-12 F per grain by step 1 000, measured and printed, not asserted.)
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use nalgebra::Matrix3;
+use shearlab::analysis::homogenisation::LoadContext;
+use shearlab::analysis::homogenisation::rev::{ContactIndex, build_rev};
+use shearlab::analysis::homogenisation::stress::rev_stress;
+use shearlab::dem::SimState;
+use shearlab::io::lammps_deck::{DECK_FILE, DUMP_DIR, export};
+use shearlab::io::lammps_dump::import;
+use shearlab::io::run_files::{read_state, state_file};
+use shearlab::io::scene::Scene;
+
+fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+/// Debian's `lmp` on PATH, or why not.
+fn lammps() -> Result<PathBuf, String> {
+    let out = Command::new("lmp").arg("-h").output().map_err(|e| format!("lmp not found ({e}); `.ci/run` installs Debian's lammps"))?;
+    let help = String::from_utf8_lossy(&out.stdout);
+    if !help.contains("GRANULAR") {
+        return Err("lmp has no GRANULAR package".into());
+    }
+    Ok(PathBuf::from("lmp"))
+}
+
+/// The peers' packing under the elastic law, with LAMMPS' lever arms.
+fn elastic_scene(dir: &Path) -> Scene {
+    let text = std::fs::read_to_string(root().join("scenes/peer_packing.ron")).unwrap();
+    let data = root().join("assets/peer_start_1000.data");
+    let text = text
+        .replace("normal_damping: Restitution(0.5)", "normal_damping: None")
+        .replace("\"../assets/peer_start_1000.data\"", &format!("{:?}", data.display().to_string()))
+        .replace("    seed: 1,", "    seed: 1,\n    lever_arm: Lammps,");
+    assert!(text.contains("lever_arm: Lammps") && text.contains("normal_damping: None"), "the scene changed shape");
+    let path = dir.join("elastic.ron");
+    std::fs::write(&path, text).unwrap();
+    Scene::load(&path).unwrap()
+}
+
+/// Exports, adds a per-atom stress dump, runs LAMMPS and imports; returns the run folder.
+fn lammps_run(lmp: &Path, scene: &Scene, dir: &Path, steps: u64, every: u64) -> PathBuf {
+    let deck_dir = dir.join("deck");
+    let export = export(scene, None, &deck_dir, Some(steps), Some(every)).unwrap();
+    assert!(export.differences.is_empty(), "{:?}", export.differences);
+    let deck = deck_dir.join(DECK_FILE);
+    let text = std::fs::read_to_string(&deck).unwrap().replace(
+        &format!("run             {steps}"),
+        &format!(
+            "compute         sa all stress/atom NULL virial\ndump            stress all custom {every} {DUMP_DIR}/stress.*.dump id c_sa[1] c_sa[2] c_sa[3] c_sa[4] c_sa[5] c_sa[6]\n\
+             dump_modify     stress sort id format float %.17g\nrun             {steps}"
+        ),
+    );
+    std::fs::write(&deck, text).unwrap();
+    let out = Command::new(lmp).args(["-in", DECK_FILE, "-log", "none"]).current_dir(&deck_dir).output().unwrap();
+    assert!(out.status.success(), "lmp failed:\n{}\n{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    let atoms: Vec<PathBuf> =
+        (0..=steps).step_by(every as usize).map(|k| deck_dir.join(DUMP_DIR).join(format!("atoms.{k}.dump"))).collect();
+    let run = dir.join("run");
+    import(&atoms, &[], Some(scene), &run).unwrap();
+    run
+}
+
+/// LAMMPS' per-atom virial stress at `step`, by atom: pressure × volume, in its order xx yy zz
+/// xy xz yz, where the xy entry is −½ Σ_j Δx f_y (not symmetrised: `Pair::ev_tally_xyz`).
+fn stress_atom(dir: &Path, step: u64) -> Vec<[f64; 6]> {
+    let text = std::fs::read_to_string(dir.join("deck").join(DUMP_DIR).join(format!("stress.{step}.dump"))).unwrap();
+    let rows = text.lines().skip_while(|l| !l.starts_with("ITEM: ATOMS")).skip(1);
+    rows.map(|l| {
+        let v: Vec<f64> = l.split_whitespace().skip(1).map(|x| x.parse().unwrap()).collect();
+        [v[0], v[1], v[2], v[3], v[4], v[5]]
+    })
+    .collect()
+}
+
+fn largest_contact_force(st: &SimState) -> f64 {
+    st.pairs
+        .iter()
+        .filter(|c| c.state.touching)
+        .map(|c| (c.state.normal_force.powi(2) + c.state.tangential_force.norm_squared()).sqrt())
+        .fold(0.0, f64::max)
+}
+
+fn coordination(st: &SimState) -> f64 {
+    2.0 * st.pairs.iter().filter(|c| c.state.touching).count() as f64 / st.particles.len() as f64
+}
+
+#[test]
+fn lammps_steps_the_peer_packing_as_shearlab_does_and_its_stress_is_ours() {
+    let lmp = match lammps() {
+        Ok(l) => l,
+        Err(why) if std::env::var_os("CI").is_none() => {
+            eprintln!("skipped: {why}");
+            return;
+        }
+        Err(why) => panic!("{why}"),
+    };
+    let dir = root().join("target/test-out/lammps_cross_validation");
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let scene = elastic_scene(&dir);
+    let run = lammps_run(&lmp, &scene, &dir.join("short"), 10, 1);
+
+    // Per grain, steps 1–10.
+    let mut sim = scene.build(1).unwrap();
+    let initial = read_state(&state_file(&run, 0)).unwrap();
+    let f_max = largest_contact_force(&initial);
+    let mut worst = (0.0f64, 0.0f64);
+    for k in 1..=10u64 {
+        sim.step().unwrap();
+        let theirs = read_state(&state_file(&run, k)).unwrap();
+        let ours = &sim.state;
+        assert_eq!(theirs.particles.len(), ours.particles.len());
+        let image = ours.periodic.image();
+        for i in 0..ours.particles.len() {
+            let df = (theirs.particles.force[i] - ours.particles.force[i]).norm() / f_max;
+            let dx = image.min_image(theirs.particles.position[i] - ours.particles.position[i]).norm() / ours.particles.radius[i];
+            assert!(
+                df <= 1e-9,
+                "step {k}, grain {i}: force {:?} here, {:?} in LAMMPS ({df:.2e} F)",
+                ours.particles.force[i],
+                theirs.particles.force[i]
+            );
+            assert!(dx <= 1e-12, "step {k}, grain {i}: positions differ by {dx:.2e} r");
+            worst = (worst.0.max(df), worst.1.max(dx));
+        }
+        let touching = ours.pairs.iter().filter(|c| c.state.touching).count();
+        assert_eq!(theirs.pairs.len(), touching, "step {k}: touching pairs");
+    }
+    eprintln!("steps 1–10: largest force difference {:.2e} F (F = {f_max:.4e} N), position {:.2e} r", worst.0, worst.1);
+
+    // The stress of a region from the LAMMPS state against LAMMPS' stress/atom.
+    let st = read_state(&state_file(&run, 10)).unwrap();
+    let per_atom = stress_atom(&dir.join("short"), 10);
+    let index = ContactIndex::new(&st);
+    let ctx = LoadContext::new(&st, &index);
+    let d50 = 2.0 * 1.503e-4;
+    for centre in [0usize, 500, 999] {
+        let rev = build_rev(&st, centre, 5.0 * d50).unwrap();
+        let ours = rev_stress(&ctx, &rev);
+        let volume = rev.geometry.volume;
+        let x = &st.particles.position;
+        let mut crossing = Matrix3::zeros();
+        for c in &st.pairs {
+            let (i, j) = (c.i as usize, c.j as usize);
+            if rev.contains(i) != rev.contains(j) {
+                let d = st.periodic.min_image(x[j] - x[i]);
+                let f_on_i = c.state.tangential_force - d / d.norm() * c.state.normal_force;
+                crossing += f_on_i * d.transpose();
+            }
+        }
+        // stress/atom is −(virial): a pair gives each of its atoms −½ (x_i − x_j) ⊗ f_i, which
+        // is ½ f_i ⊗ (x_j − x_i) transposed (branch ⊗ force order). The members' sum is the
+        // Love–Weber sum of the inner contacts plus half of each crossing one, transposed.
+        let sum = (0..st.particles.len()).filter(|&i| rev.contains(i)).fold([0.0; 6], |mut acc, i| {
+            for (a, v) in acc.iter_mut().zip(per_atom[i]) {
+                *a += v;
+            }
+            acc
+        });
+        let m = (ours.love_weber * volume + crossing * 0.5).transpose();
+        let predicted = [m[(0, 0)], m[(1, 1)], m[(2, 2)], m[(0, 1)], m[(0, 2)], m[(1, 2)]];
+        let scale = sum.iter().fold(0.0f64, |a, v| a.max(v.abs()));
+        let err = sum.iter().zip(&predicted).fold(0.0f64, |a, (x, y)| a.max((x - y).abs())) / scale;
+        eprintln!(
+            "REV at grain {centre}: {} grains, stress/atom sum vs Love–Weber + ½ crossing: {err:.2e} of {scale:.4e} N·m",
+            rev.members.len()
+        );
+        assert!(err <= 1e-12, "REV at grain {centre}: {sum:?} vs {predicted:?}");
+    }
+
+    // After 1 000 steps: ensemble quantities within their fluctuation.
+    let long = lammps_run(&lmp, &scene, &dir.join("long"), 1000, 1000);
+    let theirs = read_state(&state_file(&long, 1000)).unwrap();
+    let mut sim = scene.build(1).unwrap();
+    let (mut ke, mut z) = (vec![], vec![]);
+    for k in 1..=1000u64 {
+        sim.step().unwrap();
+        if k > 900 {
+            ke.push(sim.state.energy.kinetic);
+            z.push(coordination(&sim.state));
+        }
+    }
+    let mean_sd = |v: &[f64]| {
+        let m = v.iter().sum::<f64>() / v.len() as f64;
+        (m, (v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / (v.len() - 1) as f64).sqrt())
+    };
+    let p = &theirs.particles;
+    let ke_theirs: f64 = (0..p.len())
+        .map(|i| 0.5 * p.mass[i] * p.velocity[i].norm_squared() + 0.5 * p.inertia[i] * p.angular_velocity[i].norm_squared())
+        .sum();
+    let ours_ke = sim.state.energy.kinetic;
+    let ((ke_m, ke_sd), (z_m, z_sd)) = (mean_sd(&ke), mean_sd(&z));
+    let force_gap = (0..p.len()).map(|i| (p.force[i] - sim.state.particles.force[i]).norm()).fold(0.0, f64::max) / f_max;
+    eprintln!(
+        "after 1000 steps: kinetic energy {ke_theirs:.6e} J in LAMMPS, {ours_ke:.6e} J here (last 100 steps {ke_m:.6e} ± {ke_sd:.2e}); coordination {:.4} vs {:.4} ({z_m:.4} ± {z_sd:.4}); largest per-grain force gap {force_gap:.2e} F",
+        coordination(&theirs),
+        coordination(&sim.state)
+    );
+    assert!((ke_theirs - ours_ke).abs() <= 3.0 * ke_sd, "kinetic energy {ke_theirs:e} vs {ours_ke:e} J");
+    assert!((coordination(&theirs) - coordination(&sim.state)).abs() <= 3.0 * z_sd, "coordination");
+}
