@@ -26,24 +26,28 @@ pub const DEFAULT_RADIUS_D50: f64 = 2.5;
 
 /// The equivalent shear strain γ = √(2 e : e) of every grain between `reference` and `current`
 /// centres (m), fitted over the `include`d grains within `radius` (m) of each included grain;
-/// `None` for grains not included or whose neighbours do not span the fit. Deterministic: the
-/// sums run over neighbours in increasing index.
+/// `None` for grains not included or whose neighbours do not span the fit. In a periodic box
+/// (`periodic`) every difference takes the minimum image, so a grain that crossed a face has
+/// moved by its step, not by the box. Deterministic: the sums run over neighbours in
+/// increasing index.
 pub fn deviatoric_strain(
     reference: &[Vector3<f64>],
     current: &[Vector3<f64>],
     include: &[bool],
     radius: f64,
     plane_strain: bool,
+    periodic: &Periodic,
 ) -> Vec<Option<f64>> {
     let n = reference.len();
     assert!(current.len() == n && include.len() == n, "deviatoric_strain: slices of different lengths");
+    let image = periodic.image();
     let mut grid = CellGrid::default();
-    grid.rebuild(reference, radius, &Periodic::none());
+    grid.rebuild(reference, radius, periodic);
     let half = vec![0.5 * radius; n];
     let mut neighbours: Vec<Vec<u32>> = vec![Vec::new(); n];
     for (i, j) in grid.candidate_pairs(reference, &half, 0.0, None) {
         let (i, j) = (i as usize, j as usize);
-        if include[i] && include[j] && (reference[j] - reference[i]).norm() < radius {
+        if include[i] && include[j] && image.min_image(reference[j] - reference[i]).norm() < radius {
             neighbours[i].push(j as u32);
             neighbours[j].push(i as u32);
         }
@@ -55,10 +59,10 @@ pub fn deviatoric_strain(
             }
             let mut nb = neighbours[i].clone();
             nb.sort_unstable();
-            let u_i = current[i] - reference[i];
+            let u_i = image.min_image(current[i] - reference[i]);
             let pairs = nb.iter().map(|&j| {
                 let j = j as usize;
-                (reference[j] - reference[i], current[j] - reference[j] - u_i)
+                (image.min_image(reference[j] - reference[i]), image.min_image(current[j] - reference[j]) - u_i)
             });
             let scale = radius * radius;
             if plane_strain { fit_2d(pairs, scale) } else { fit_3d(pairs, scale) }
@@ -138,7 +142,7 @@ mod tests {
                 equivalent_shear(&Matrix3::new(e2[(0, 0)], 0.0, e2[(0, 2)], 0.0, 0.0, 0.0, e2[(2, 0)], 0.0, e2[(2, 2)]))
             }),
         ] {
-            let s = deviatoric_strain(&x, &moved, &include, 2.5, plane);
+            let s = deviatoric_strain(&x, &moved, &include, 2.5, plane, &Periodic::none());
             let got: Vec<f64> = s.iter().flatten().copied().collect();
             assert!(got.len() > x.len() * 9 / 10, "{} of {} fitted", got.len(), x.len());
             for v in got {
@@ -147,7 +151,7 @@ mod tests {
         }
         // Small rotation: simple shear alone gives γ.
         let sheared: Vec<Vector3<f64>> = x.iter().map(|p| p + Vector3::new(g * p.z, 0.0, 0.0)).collect();
-        let s = deviatoric_strain(&x, &sheared, &include, 2.5, false);
+        let s = deviatoric_strain(&x, &sheared, &include, 2.5, false, &Periodic::none());
         assert!(s.iter().flatten().all(|v| (v - g).abs() < 1e-12), "simple shear of {g}");
     }
 
@@ -157,7 +161,7 @@ mod tests {
         // jump, the others move rigidly (γ = 0 exactly, to rounding).
         let x = cloud(5, 4000, 4.0);
         let moved: Vec<Vector3<f64>> = x.iter().map(|p| p + Vector3::new(if p.z > 10.0 { 0.5 } else { 0.0 }, 0.0, 0.0)).collect();
-        let s = deviatoric_strain(&x, &moved, &vec![true; x.len()], 2.0, true);
+        let s = deviatoric_strain(&x, &moved, &vec![true; x.len()], 2.0, true, &Periodic::none());
         for (p, v) in x.iter().zip(&s) {
             let Some(v) = v else { continue };
             if (p.z - 10.0).abs() >= 2.0 {
@@ -169,12 +173,25 @@ mod tests {
     }
 
     #[test]
+    fn a_grain_that_crosses_a_periodic_face_moved_by_its_step() {
+        // A periodic box 10 × 10 × 20 (cloud's extent), every grain shifted by (3, 0, 7) and
+        // wrapped back in: a rigid translation, γ = 0 everywhere; without the minimum image the
+        // grains that crossed a face would have moved by a box length and mark both faces.
+        let x = cloud(13, 4000, 10.0);
+        let periodic = Periodic { axes: [true; 3], lo: Vector3::zeros(), hi: Vector3::new(10.0, 10.0, 20.0) };
+        let moved: Vec<Vector3<f64>> = x.iter().map(|p| periodic.wrap(p + Vector3::new(3.0, 0.0, 7.0))).collect();
+        assert!(moved.iter().zip(&x).filter(|(m, p)| (*m - *p).norm() > 8.0).count() > 1000, "grains crossed faces");
+        let s = deviatoric_strain(&x, &moved, &vec![true; x.len()], 2.5, false, &periodic);
+        assert!(s.iter().all(|v| v.is_some_and(|v| v < 1e-12)), "largest γ {:?}", s.iter().flatten().cloned().fold(0.0, f64::max));
+    }
+
+    #[test]
     fn excluded_and_isolated_grains_have_no_value() {
         let mut x = cloud(7, 500, 4.0);
         x.push(Vector3::new(100.0, 0.0, 100.0));
         let mut include = vec![true; x.len()];
         include[0] = false;
-        let s = deviatoric_strain(&x, &x, &include, 2.5, false);
+        let s = deviatoric_strain(&x, &x, &include, 2.5, false, &Periodic::none());
         assert!(s[0].is_none() && s[x.len() - 1].is_none());
         assert!(s[1..x.len() - 1].iter().flatten().all(|&v| v == 0.0));
     }

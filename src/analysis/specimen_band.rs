@@ -228,7 +228,7 @@ pub fn analyse_specimen_band(
     let dissipation: Vec<f64> =
         (0..p.len()).map(|i| (p.dissipated[i] - p0.dissipated[i]) / (4.0 / 3.0 * std::f64::consts::PI * p.radius[i].powi(3))).collect();
     let strain: Vec<f64> = if d50 > 0.0 {
-        deviatoric_strain(&p0.position, &p.position, &body, DEFAULT_RADIUS_D50 * d50, plane_strain)
+        deviatoric_strain(&p0.position, &p.position, &body, DEFAULT_RADIUS_D50 * d50, plane_strain, &current.periodic)
             .into_iter()
             .map(|g| g.unwrap_or(f64::NAN))
             .collect()
