@@ -380,7 +380,11 @@ pub fn deck(scene: &Scene, st: &SimState, steps: u64, dump_every: u64) -> Result
     let _ = writeln!(d, "# ({}). {} grains, {} steps of {:e} s.", scene.path.display(), p.len(), steps, st.dt);
     let _ = writeln!(d, "# Written for LAMMPS 29 Sep 2021 (Debian 12's lammps) and later; coefficients are explicit (no mixing rules).");
     let _ = writeln!(d, "# Run:    lmp -in {DECK_FILE}          (MPI: mpirun -np N lmp -in {DECK_FILE})");
-    let _ = writeln!(d, "# Import: shearlab import lammps {DUMP_DIR}/atoms.*.dump --scene {} --out RUN_DIR", scene.path.canonicalize().unwrap_or_else(|_| scene.path.clone()).display());
+    let _ = writeln!(
+        d,
+        "# Import: shearlab import lammps {DUMP_DIR}/atoms.*.dump --scene {} --out RUN_DIR",
+        scene.path.canonicalize().unwrap_or_else(|_| scene.path.clone()).display()
+    );
     let _ = writeln!(d, "#");
     if differences.is_empty() {
         let _ = writeln!(d, "# Physics differences: none. LAMMPS steps the laws shearlab steps, to round-off.");
