@@ -214,6 +214,23 @@ enum Command {
         #[arg(long, value_delimiter = ',')]
         data: Vec<PathBuf>,
     },
+    /// Record the saved states of a run folder (RUN_DIR/states/: a run made with
+    /// --save-states, or a LAMMPS run read in by `import lammps`) into an .rrd file.
+    Record {
+        run_dir: PathBuf,
+        /// The scene of the run (its blueprint, walls and names).
+        #[arg(long)]
+        scene: PathBuf,
+        /// The .rrd file to write (open it with `rerun FILE`, viewer 0.36).
+        #[arg(long)]
+        rrd: PathBuf,
+        /// Log the contact force network on every k-th state.
+        #[arg(long, default_value_t = 1)]
+        contacts_every: u64,
+        /// Per-grain field that colours the grains.
+        #[arg(long, value_enum, default_value_t = shearlab::app::recording::ColorBy::Speed)]
+        color_by: shearlab::app::recording::ColorBy,
+    },
     /// Read another code's files into shearlab.
     Import {
         #[command(subcommand)]
@@ -546,6 +563,14 @@ fn run(cli: Cli) -> Result<()> {
                 with_contacts,
                 if imported.with_scene { "" } else { "; no --scene: placeholder materials, no walls" }
             );
+            Ok(())
+        }
+        Command::Record { run_dir, scene, rrd, contacts_every, color_by } => {
+            use shearlab::app::recording::{RecordingOptions, Sink};
+            let scene = shearlab::io::scene::Scene::load(&scene)?;
+            let options = RecordingOptions { sink: Sink::File(rrd.clone()), every: 1, contact_every: contacts_every, color_by };
+            let frames = shearlab::app::recording::record_saved_states(&scene, &run_dir, options).map_err(anyhow::Error::msg)?;
+            println!("recorded {frames} states of {} into {}", run_dir.display(), rrd.display());
             Ok(())
         }
         Command::Export { what: ExportCommand::Lammps { scene, out, state, steps, dump_every } } => {

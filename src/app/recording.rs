@@ -486,6 +486,28 @@ impl DemRecording {
     }
 }
 
+/// Records the saved states of a run folder (`dir/states/`, e.g. a LAMMPS run read in by
+/// `shearlab import lammps`) as frames of one recording, in step order, under `scene` (the
+/// blueprint and the static data). Each state is logged as saved: a state past step 0 keeps
+/// its own forces, and a step-0 state's are evaluated by [`Simulation::new`]. Returns the
+/// number of frames.
+pub fn record_saved_states(scene: &Scene, dir: &Path, options: RecordingOptions) -> Result<usize, String> {
+    let steps = crate::io::study_files::saved_steps(dir).map_err(|e| e.to_string())?;
+    let mut recording: Option<DemRecording> = None;
+    for step in &steps {
+        let path = crate::io::run_files::state_file(dir, *step);
+        let state = crate::io::run_files::read_state(&path)?;
+        let sim = Simulation::new(state, 1).map_err(|e| format!("{}: {e}", path.display()))?;
+        if recording.is_none() {
+            recording = Some(DemRecording::start(scene, &sim, options.clone()).map_err(|e| e.to_string())?);
+        }
+        // Every saved state is a frame (the options' `every` thins a live run's output rows).
+        recording.as_mut().expect("started").log_frame(&sim, None).map_err(|e| e.to_string())?;
+    }
+    recording.expect("at least one state").finish().map_err(|e| e.to_string())?;
+    Ok(steps.len())
+}
+
 /// The band's mid-plane and its lower and upper half-maximum planes (in that order) as
 /// segments along the dip, clipped to the grains' bounding box and put in front of its
 /// y = min face (so a view along the depth axis sees them over the grains), m.

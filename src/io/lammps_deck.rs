@@ -268,8 +268,18 @@ pub fn deck(scene: &Scene, st: &SimState, steps: u64, dump_every: u64) -> Result
             pair_lines.push(format!("pair_coeff {} {} {}", a + 1, b + 1, model_args(&params, &what, &mut differences)));
         }
     }
-    // Types no grain uses (walls' materials) still need coefficients: a dummy on the diagonal.
+    // Types no grain has (walls' materials) still need coefficients: LAMMPS mixes any pair
+    // left unset and refuses to mix two functional forms. They act on no atom: the first grain
+    // pair's are repeated for them.
     let wall_only: Vec<usize> = (0..types).filter(|t| !grain_types.contains(&(*t as u16))).collect();
+    let stand_in = pair_lines[0].splitn(4, ' ').nth(3).unwrap_or_default().to_string();
+    for a in 0..types {
+        for b in a..types {
+            if wall_only.contains(&a) || wall_only.contains(&b) {
+                pair_lines.push(format!("pair_coeff {} {} {stand_in}   # no atoms of this type pair", a + 1, b + 1));
+            }
+        }
+    }
     // Walls: one fix wall/gran/region per wall and grain type.
     let mut wall_lines = vec![];
     let mut groups = vec![];
@@ -400,15 +410,6 @@ pub fn deck(scene: &Scene, st: &SimState, steps: u64, dump_every: u64) -> Result
     let _ = writeln!(d, "pair_style      granular");
     for l in &pair_lines {
         let _ = writeln!(d, "{l}");
-    }
-    for t in &wall_only {
-        // A wall material no grain has: LAMMPS wants every type pair covered.
-        let _ = writeln!(
-            d,
-            "pair_coeff      {} * hooke 0 0 tangential linear_nohistory 0 0   # wall material '{}', no atoms",
-            t + 1,
-            st.materials[*t].name
-        );
     }
     for l in &excluded {
         let _ = writeln!(d, "{l}");

@@ -50,18 +50,52 @@ fn lammps() -> Result<PathBuf, String> {
     Ok(PathBuf::from("lmp"))
 }
 
-/// The peers' packing under the elastic law, with LAMMPS' lever arms.
-fn elastic_scene(dir: &Path) -> Scene {
-    let text = std::fs::read_to_string(root().join("scenes/peer_packing.ron")).unwrap();
+/// The shipped scene `name` under the elastic law (no dashpots) with LAMMPS' lever arms; the
+/// data file of the peers' packing by its absolute path.
+fn elastic_scene(dir: &Path, name: &str) -> Scene {
+    let text = std::fs::read_to_string(root().join("scenes").join(format!("{name}.ron"))).unwrap();
     let data = root().join("assets/peer_start_1000.data");
     let text = text
         .replace("normal_damping: Restitution(0.5)", "normal_damping: None")
         .replace("\"../assets/peer_start_1000.data\"", &format!("{:?}", data.display().to_string()))
         .replace("    seed: 1,", "    seed: 1,\n    lever_arm: Lammps,");
-    assert!(text.contains("lever_arm: Lammps") && text.contains("normal_damping: None"), "the scene changed shape");
-    let path = dir.join("elastic.ron");
+    assert!(text.contains("lever_arm: Lammps") && !text.contains("Restitution"), "the scene changed shape");
+    let path = dir.join(format!("{name}_elastic.ron"));
     std::fs::write(&path, text).unwrap();
     Scene::load(&path).unwrap()
+}
+
+/// Steps `scene` here for `steps` steps against the LAMMPS run `run` (dumped every step):
+/// every grain's force within `tolerance` of the largest contact force F of the first state,
+/// its position within 1e-12 of its radius, the same number of touching pairs. Returns the
+/// largest differences seen (force / F, distance / r) and F.
+fn agree_step_by_step(scene: &Scene, run: &Path, steps: u64, tolerance: f64) -> (f64, f64, f64) {
+    let mut sim = scene.build(1).unwrap();
+    let initial = read_state(&state_file(run, 0)).unwrap();
+    let f_max = largest_contact_force(&initial);
+    let mut worst = (0.0f64, 0.0f64);
+    for k in 1..=steps {
+        sim.step().unwrap();
+        let theirs = read_state(&state_file(run, k)).unwrap();
+        let ours = &sim.state;
+        assert_eq!(theirs.particles.len(), ours.particles.len());
+        let image = ours.periodic.image();
+        for i in 0..ours.particles.len() {
+            let df = (theirs.particles.force[i] - ours.particles.force[i]).norm() / f_max;
+            let dx = image.min_image(theirs.particles.position[i] - ours.particles.position[i]).norm() / ours.particles.radius[i];
+            assert!(
+                df <= tolerance,
+                "step {k}, grain {i}: force {:?} here, {:?} in LAMMPS ({df:.2e} F)",
+                ours.particles.force[i],
+                theirs.particles.force[i]
+            );
+            assert!(dx <= 1e-12, "step {k}, grain {i}: positions differ by {dx:.2e} r");
+            worst = (worst.0.max(df), worst.1.max(dx));
+        }
+        let touching = ours.pairs.iter().filter(|c| c.state.touching).count();
+        assert_eq!(theirs.pairs.len(), touching, "step {k}: touching pairs");
+    }
+    (worst.0, worst.1, f_max)
 }
 
 /// Exports, adds a per-atom stress dump, runs LAMMPS and imports; returns the run folder.
@@ -124,36 +158,10 @@ fn lammps_steps_the_peer_packing_as_shearlab_does_and_its_stress_is_ours() {
     let dir = root().join("target/test-out/lammps_cross_validation");
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).unwrap();
-    let scene = elastic_scene(&dir);
+    let scene = elastic_scene(&dir, "peer_packing");
     let run = lammps_run(&lmp, &scene, &dir.join("short"), 10, 1);
-
-    // Per grain, steps 1–10.
-    let mut sim = scene.build(1).unwrap();
-    let initial = read_state(&state_file(&run, 0)).unwrap();
-    let f_max = largest_contact_force(&initial);
-    let mut worst = (0.0f64, 0.0f64);
-    for k in 1..=10u64 {
-        sim.step().unwrap();
-        let theirs = read_state(&state_file(&run, k)).unwrap();
-        let ours = &sim.state;
-        assert_eq!(theirs.particles.len(), ours.particles.len());
-        let image = ours.periodic.image();
-        for i in 0..ours.particles.len() {
-            let df = (theirs.particles.force[i] - ours.particles.force[i]).norm() / f_max;
-            let dx = image.min_image(theirs.particles.position[i] - ours.particles.position[i]).norm() / ours.particles.radius[i];
-            assert!(
-                df <= 1e-9,
-                "step {k}, grain {i}: force {:?} here, {:?} in LAMMPS ({df:.2e} F)",
-                ours.particles.force[i],
-                theirs.particles.force[i]
-            );
-            assert!(dx <= 1e-12, "step {k}, grain {i}: positions differ by {dx:.2e} r");
-            worst = (worst.0.max(df), worst.1.max(dx));
-        }
-        let touching = ours.pairs.iter().filter(|c| c.state.touching).count();
-        assert_eq!(theirs.pairs.len(), touching, "step {k}: touching pairs");
-    }
-    eprintln!("steps 1–10: largest force difference {:.2e} F (F = {f_max:.4e} N), position {:.2e} r", worst.0, worst.1);
+    let (df, dx, f_max) = agree_step_by_step(&scene, &run, 10, 1e-9);
+    eprintln!("steps 1–10: largest force difference {df:.2e} F (F = {f_max:.4e} N), position {dx:.2e} r");
 
     // The stress of a region from the LAMMPS state against LAMMPS' stress/atom.
     let st = read_state(&state_file(&run, 10)).unwrap();
@@ -212,6 +220,7 @@ fn lammps_steps_the_peer_packing_as_shearlab_does_and_its_stress_is_ours() {
         (m, (v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / (v.len() - 1) as f64).sqrt())
     };
     let p = &theirs.particles;
+    let f_max = largest_contact_force(&read_state(&state_file(&run, 0)).unwrap());
     let ke_theirs: f64 = (0..p.len())
         .map(|i| 0.5 * p.mass[i] * p.velocity[i].norm_squared() + 0.5 * p.inertia[i] * p.angular_velocity[i].norm_squared())
         .sum();
@@ -225,4 +234,34 @@ fn lammps_steps_the_peer_packing_as_shearlab_does_and_its_stress_is_ours() {
     );
     assert!((ke_theirs - ours_ke).abs() <= 3.0 * ke_sd, "kinetic energy {ke_theirs:e} vs {ours_ke:e} J");
     assert!((coordination(&theirs) - coordination(&sim.state)).abs() <= 3.0 * z_sd, "coordination");
+}
+
+/// The walled box (`scenes/dense_box.ron`: 1 000 pre-stressed grains between six rigid walls)
+/// under the elastic law: LAMMPS' walls are `fix wall/gran/region` planes, each grain–wall
+/// contact with its own Mindlin spring. The tolerance is the pair test's, derived the same way
+/// (a grain touches at most three walls besides its ≈ 6 neighbours).
+#[test]
+fn lammps_steps_the_walled_box_as_shearlab_does() {
+    let lmp = match lammps() {
+        Ok(l) => l,
+        Err(why) if std::env::var_os("CI").is_none() => {
+            eprintln!("skipped: {why}");
+            return;
+        }
+        Err(why) => panic!("{why}"),
+    };
+    let dir = root().join("target/test-out/lammps_walled_box");
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let scene = elastic_scene(&dir, "dense_box");
+    let run = lammps_run(&lmp, &scene, &dir, 10, 1);
+    let initial = read_state(&state_file(&run, 0)).unwrap();
+    let sim = scene.build(1).unwrap();
+    let on_walls = sim.state.wall_contacts.iter().filter(|c| c.state.touching).count();
+    assert!(on_walls > 50, "{on_walls} grain–wall contacts: the test must load the walls");
+    assert_eq!(initial.particles.len(), sim.state.particles.len());
+    let (df, dx, f_max) = agree_step_by_step(&scene, &run, 10, 1e-9);
+    eprintln!(
+        "walled box, {on_walls} grains on walls, steps 1–10: largest force difference {df:.2e} F (F = {f_max:.4e} N), position {dx:.2e} r"
+    );
 }
