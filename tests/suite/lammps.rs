@@ -50,16 +50,19 @@ fn lammps() -> Result<PathBuf, String> {
     Ok(PathBuf::from("lmp"))
 }
 
-/// The shipped scene `name` under the elastic law (no dashpots) with LAMMPS' lever arms; the
-/// data file of the peers' packing by its absolute path.
-fn elastic_scene(dir: &Path, name: &str) -> Scene {
+/// The shipped scene `name` under the elastic law (no dashpots) with LAMMPS' lever arms and
+/// `material_fields` added to its first material (the grains'); the data file of the peers'
+/// packing by its absolute path.
+fn elastic_scene(dir: &Path, name: &str, material_fields: &str) -> Scene {
     let text = std::fs::read_to_string(root().join("scenes").join(format!("{name}.ron"))).unwrap();
     let data = root().join("assets/peer_start_1000.data");
     let text = text
         .replace("normal_damping: Restitution(0.5)", "normal_damping: None")
         .replace("\"../assets/peer_start_1000.data\"", &format!("{:?}", data.display().to_string()))
-        .replace("    seed: 1,", "    seed: 1,\n    lever_arm: Lammps,");
+        .replace("    seed: 1,", "    seed: 1,\n    lever_arm: Lammps,")
+        .replacen("static_friction: 0.5)", &format!("static_friction: 0.5{material_fields})"), 1);
     assert!(text.contains("lever_arm: Lammps") && !text.contains("Restitution"), "the scene changed shape");
+    assert!(text.contains(material_fields), "no grain material to add {material_fields} to");
     let path = dir.join(format!("{name}_elastic.ron"));
     std::fs::write(&path, text).unwrap();
     Scene::load(&path).unwrap()
@@ -158,7 +161,7 @@ fn lammps_steps_the_peer_packing_as_shearlab_does_and_its_stress_is_ours() {
     let dir = root().join("target/test-out/lammps_cross_validation");
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).unwrap();
-    let scene = elastic_scene(&dir, "peer_packing");
+    let scene = elastic_scene(&dir, "peer_packing", "");
     let run = lammps_run(&lmp, &scene, &dir.join("short"), 10, 1);
     let (df, dx, f_max) = agree_step_by_step(&scene, &run, 10, 1e-9);
     eprintln!("steps 1–10: largest force difference {df:.2e} F (F = {f_max:.4e} N), position {dx:.2e} r");
@@ -253,7 +256,7 @@ fn lammps_steps_the_walled_box_as_shearlab_does() {
     let dir = root().join("target/test-out/lammps_walled_box");
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).unwrap();
-    let scene = elastic_scene(&dir, "dense_box");
+    let scene = elastic_scene(&dir, "dense_box", "");
     let run = lammps_run(&lmp, &scene, &dir, 10, 1);
     let initial = read_state(&state_file(&run, 0)).unwrap();
     let sim = scene.build(1).unwrap();
@@ -263,5 +266,53 @@ fn lammps_steps_the_walled_box_as_shearlab_does() {
     let (df, dx, f_max) = agree_step_by_step(&scene, &run, 10, 1e-9);
     eprintln!(
         "walled box, {on_walls} grains on walls, steps 1–10: largest force difference {df:.2e} F (F = {f_max:.4e} N), position {dx:.2e} r"
+    );
+}
+
+/// Rolling resistance (4.20)–(4.24) against LAMMPS' `rolling sds`, on the peers' packing with
+/// c_s = 0.5 and K_n^lin = 1 000 N/m (K_ϕ = K_n^lin (c_s r_ij)²/4, cap ζ f_n c_s r_ij/4, ζ = 2.1):
+/// the exporter's k_roll = K_n^lin c_s², μ_roll = ζ c_s/2 give the same moment.
+///
+/// The grains start without spin, so the rolling springs are born at step 2 (ϕ = ω Δt with
+/// the first spin) and carried into a rotated tangent plane from step 3 on. There the codes
+/// part at second order: shearlab carries the spring as a rotation ϕ_r (4.24), LAMMPS as the
+/// displacement R_eff ϕ_r × n, and projecting one or the other onto the new tangent plane
+/// agrees to first order in the normal's turn ε per step only (ε ≈ 3e-4 here: moments part by
+/// ε² ≈ 1e-7 of themselves at step 3, measured). So the torques are compared at step 2, where
+/// the moments exist and nothing has been rotated yet, with the pair test's tolerance (1e-9 of
+/// the largest contact force times the largest radius), as are the forces and positions of
+/// steps 1 and 2.
+#[test]
+fn lammps_rolls_the_peer_packing_as_shearlab_does() {
+    let lmp = match lammps() {
+        Ok(l) => l,
+        Err(why) if std::env::var_os("CI").is_none() => {
+            eprintln!("skipped: {why}");
+            return;
+        }
+        Err(why) => panic!("{why}"),
+    };
+    let dir = root().join("target/test-out/lammps_rolling");
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let scene = elastic_scene(&dir, "peer_packing", ", rolling_shape: 0.5, linear_stiffness: 1000");
+    let run = lammps_run(&lmp, &scene, &dir, 10, 1);
+    let (df, dx, f_max) = agree_step_by_step(&scene, &run, 2, 1e-9);
+    let mut sim = scene.build(1).unwrap();
+    sim.run_steps(2).unwrap();
+    let rolling = sim.state.pairs.iter().filter(|c| c.state.rolling_moment.norm() > 0.0).count();
+    assert!(rolling > 1000, "{rolling} contacts carry a rolling moment at step 2");
+    let theirs = read_state(&state_file(&run, 2)).unwrap();
+    let r_max = sim.state.particles.radius.iter().cloned().fold(0.0, f64::max);
+    let gap = (0..theirs.particles.len()).map(|i| (theirs.particles.torque[i] - sim.state.particles.torque[i]).norm()).fold(0.0, f64::max)
+        / (f_max * r_max);
+    assert!(gap <= 1e-9, "torques at step 2 differ by {gap:e} F r_max");
+    sim.run_steps(8).unwrap();
+    let theirs = read_state(&state_file(&run, 10)).unwrap();
+    let p = &theirs.particles;
+    let gap_10 = (0..p.len()).map(|i| (p.torque[i] - sim.state.particles.torque[i]).norm()).fold(0.0, f64::max) / (f_max * r_max);
+    let force_10 = (0..p.len()).map(|i| (p.force[i] - sim.state.particles.force[i]).norm()).fold(0.0, f64::max) / f_max;
+    eprintln!(
+        "rolling, {rolling} contacts with a moment: steps 1–2 forces within {df:.2e} F (F = {f_max:.4e} N), positions {dx:.2e} r, torques {gap:.2e} F r_max; at step 10 (second-order spring transport, not asserted) forces {force_10:.2e} F, torques {gap_10:.2e} F r_max"
     );
 }
