@@ -22,7 +22,10 @@
 //!   scale a trial force beyond μ f_n back onto the cone (Cundall–Strack);
 //! - rolling resistance (4.20)–(4.24) with K_ϕ = K_n^lin (c_s r_ij)²/4 and cap ζ f_n c_s r_ij/4
 //!   → `rolling sds` with k_roll = K_n^lin c_s², μ_roll = ζ c_s/2 (exact: LAMMPS' moment is
-//!   R_eff² k_roll ϕ with R_eff = r_ij/2), γ_roll = D_n c_s² for a constant D_n;
+//!   R_eff² k_roll ϕ with R_eff = r_ij/2), γ_roll = D_n c_s² for a constant D_n; LAMMPS carries
+//!   the spring as the displacement R_eff ϕ × n, which its rotation into a new tangent plane
+//!   treats as ours treats ϕ to first order in the normal's turn per step only (measured in
+//!   `tests/suite/lammps.rs`);
 //! - the no-pull clamp → `limit_damping`; the lever arms → the scene needs `lever_arm: Lammps`
 //!   to match (listed otherwise).
 

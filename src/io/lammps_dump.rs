@@ -550,7 +550,7 @@ ITEM: ENTRIES c_id[1] c_id[2] c_f[1] c_f[2] c_f[3] c_f[4] c_f[5]\n2 1 1.9e-3 1 0
         let e = parse_atom_dump(p, truncated).unwrap_err();
         assert!(e.starts_with("a.dump:") && e.contains("truncated"), "{e}");
         let e = parse_atom_dump(p, &ATOMS.replace("2.6e-3", "abc")).unwrap_err();
-        assert!(e.contains("a.dump:12:") && e.contains("x `abc`"), "{e}");
+        assert!(e.contains("a.dump:13:") && e.contains("x `abc`"), "{e}");
         let e = parse_atom_dump(p, &ATOMS.replace(" mass", " m")).unwrap_err();
         assert!(e.contains("no `mass` column"), "{e}");
         let e = parse_pair_dump(p, &PAIRS.replace(" c_f[5]", "")).unwrap_err();

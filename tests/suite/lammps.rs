@@ -316,3 +316,42 @@ fn lammps_rolls_the_peer_packing_as_shearlab_does() {
         "rolling, {rolling} contacts with a moment: steps 1–2 forces within {df:.2e} F (F = {f_max:.4e} N), positions {dx:.2e} r, torques {gap:.2e} F r_max; at step 10 (second-order spring transport, not asserted) forces {force_10:.2e} F, torques {gap_10:.2e} F r_max"
     );
 }
+
+/// `shearlab import lammps` on a truncated dump: an error naming the file and line, exit code
+/// non-zero, and nothing written (the states of the good frames before it included).
+#[test]
+fn a_truncated_dump_is_refused_with_its_file_and_line_and_nothing_is_written() {
+    let dir = root().join("target/test-out/lammps_truncated_dump");
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let frame = |step: u64, atoms: usize| {
+        let mut f = format!(
+            "ITEM: TIMESTEP\n{step}\nITEM: NUMBER OF ATOMS\n2\nITEM: BOX BOUNDS pp pp pp\n0 1e-2\n0 1e-2\n0 1e-2\nITEM: ATOMS id type radius mass x y z vx vy vz\n"
+        );
+        for k in 0..atoms {
+            f.push_str(&format!("{} 1 1e-3 1e-5 {:e} 5e-3 5e-3 0 0 0\n", k + 1, 2e-3 + 3e-3 * k as f64));
+        }
+        f
+    };
+    let good = dir.join("atoms.0.dump");
+    let bad = dir.join("atoms.100.dump");
+    std::fs::write(&good, frame(0, 2)).unwrap();
+    std::fs::write(&bad, frame(100, 1)).unwrap();
+    let out = dir.join("run");
+    let run = Command::new(env!("CARGO_BIN_EXE_shearlab"))
+        .args(["import", "lammps"])
+        .arg(&good)
+        .arg(&bad)
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&run.stderr);
+    assert!(!run.status.success());
+    assert!(stderr.contains(&format!("{}:10:", bad.display())) && stderr.contains("truncated"), "{stderr}");
+    assert!(!out.join("states").exists(), "a state was written before the fault was found");
+    // The good frame alone imports.
+    let run = Command::new(env!("CARGO_BIN_EXE_shearlab")).args(["import", "lammps"]).arg(&good).arg("--out").arg(&out).output().unwrap();
+    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    assert_eq!(read_state(&state_file(&out, 0)).unwrap().particles.len(), 2);
+}
