@@ -50,6 +50,27 @@ fn lammps() -> Result<PathBuf, String> {
     Ok(PathBuf::from("lmp"))
 }
 
+/// `lmp`, or None (the test prints why and passes) when it is missing outside CI; in CI
+/// (`CI` set: `.ci/run` installs Debian's lammps) a missing `lmp` fails the test.
+fn lammps_or_skip() -> Option<PathBuf> {
+    match lammps() {
+        Ok(l) => Some(l),
+        Err(why) if std::env::var_os("CI").is_none() => {
+            eprintln!("skipped: {why}");
+            None
+        }
+        Err(why) => panic!("{why}"),
+    }
+}
+
+/// An empty `target/test-out/<name>`.
+fn fresh_dir(name: &str) -> PathBuf {
+    let dir = root().join("target/test-out").join(name);
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
 /// The shipped scene `name` under the elastic law (no dashpots) with LAMMPS' lever arms and
 /// `material_fields` added to its first material (the grains'); the data file of the peers'
 /// packing by its absolute path.
@@ -150,17 +171,8 @@ fn coordination(st: &SimState) -> f64 {
 
 #[test]
 fn lammps_steps_the_peer_packing_as_shearlab_does_and_its_stress_is_ours() {
-    let lmp = match lammps() {
-        Ok(l) => l,
-        Err(why) if std::env::var_os("CI").is_none() => {
-            eprintln!("skipped: {why}");
-            return;
-        }
-        Err(why) => panic!("{why}"),
-    };
-    let dir = root().join("target/test-out/lammps_cross_validation");
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
+    let Some(lmp) = lammps_or_skip() else { return };
+    let dir = fresh_dir("lammps_cross_validation");
     let scene = elastic_scene(&dir, "peer_packing", "");
     let run = lammps_run(&lmp, &scene, &dir.join("short"), 10, 1);
     let (df, dx, f_max) = agree_step_by_step(&scene, &run, 10, 1e-9);
@@ -245,17 +257,8 @@ fn lammps_steps_the_peer_packing_as_shearlab_does_and_its_stress_is_ours() {
 /// (a grain touches at most three walls besides its ≈ 6 neighbours).
 #[test]
 fn lammps_steps_the_walled_box_as_shearlab_does() {
-    let lmp = match lammps() {
-        Ok(l) => l,
-        Err(why) if std::env::var_os("CI").is_none() => {
-            eprintln!("skipped: {why}");
-            return;
-        }
-        Err(why) => panic!("{why}"),
-    };
-    let dir = root().join("target/test-out/lammps_walled_box");
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
+    let Some(lmp) = lammps_or_skip() else { return };
+    let dir = fresh_dir("lammps_walled_box");
     let scene = elastic_scene(&dir, "dense_box", "");
     let run = lammps_run(&lmp, &scene, &dir, 10, 1);
     let initial = read_state(&state_file(&run, 0)).unwrap();
@@ -284,17 +287,8 @@ fn lammps_steps_the_walled_box_as_shearlab_does() {
 /// steps 1 and 2.
 #[test]
 fn lammps_rolls_the_peer_packing_as_shearlab_does() {
-    let lmp = match lammps() {
-        Ok(l) => l,
-        Err(why) if std::env::var_os("CI").is_none() => {
-            eprintln!("skipped: {why}");
-            return;
-        }
-        Err(why) => panic!("{why}"),
-    };
-    let dir = root().join("target/test-out/lammps_rolling");
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
+    let Some(lmp) = lammps_or_skip() else { return };
+    let dir = fresh_dir("lammps_rolling");
     let scene = elastic_scene(&dir, "peer_packing", ", rolling_shape: 0.5, linear_stiffness: 1000");
     let run = lammps_run(&lmp, &scene, &dir, 10, 1);
     let (df, dx, f_max) = agree_step_by_step(&scene, &run, 2, 1e-9);
@@ -321,9 +315,7 @@ fn lammps_rolls_the_peer_packing_as_shearlab_does() {
 /// non-zero, and nothing written (the states of the good frames before it included).
 #[test]
 fn a_truncated_dump_is_refused_with_its_file_and_line_and_nothing_is_written() {
-    let dir = root().join("target/test-out/lammps_truncated_dump");
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
+    let dir = fresh_dir("lammps_truncated_dump");
     let frame = |step: u64, atoms: usize| {
         let mut f = format!(
             "ITEM: TIMESTEP\n{step}\nITEM: NUMBER OF ATOMS\n2\nITEM: BOX BOUNDS pp pp pp\n0 1e-2\n0 1e-2\n0 1e-2\nITEM: ATOMS id type radius mass x y z vx vy vz\n"
