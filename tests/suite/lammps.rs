@@ -30,7 +30,7 @@ use nalgebra::Matrix3;
 use shearlab::analysis::homogenisation::LoadContext;
 use shearlab::analysis::homogenisation::rev::{ContactIndex, build_rev};
 use shearlab::analysis::homogenisation::stress::rev_stress;
-use shearlab::dem::SimState;
+use shearlab::dem::{SimState, Simulation};
 use shearlab::io::lammps_deck::{DECK_FILE, DUMP_DIR, export};
 use shearlab::io::lammps_dump::import;
 use shearlab::io::run_files::{read_state, state_file};
@@ -89,12 +89,11 @@ fn elastic_scene(dir: &Path, name: &str, material_fields: &str) -> Scene {
     Scene::load(&path).unwrap()
 }
 
-/// Steps `scene` here for `steps` steps against the LAMMPS run `run` (dumped every step):
+/// Steps `sim` here for `steps` steps against the LAMMPS run `run` (dumped every step):
 /// every grain's force within `tolerance` of the largest contact force F of the first state,
 /// its position within 1e-12 of its radius, the same number of touching pairs. Returns the
 /// largest differences seen (force / F, distance / r) and F.
-fn agree_step_by_step(scene: &Scene, run: &Path, steps: u64, tolerance: f64) -> (f64, f64, f64) {
-    let mut sim = scene.build(1).unwrap();
+fn agree_step_by_step(mut sim: Simulation, run: &Path, steps: u64, tolerance: f64) -> (f64, f64, f64) {
     let initial = read_state(&state_file(run, 0)).unwrap();
     let f_max = largest_contact_force(&initial);
     let mut worst = (0.0f64, 0.0f64);
@@ -124,8 +123,13 @@ fn agree_step_by_step(scene: &Scene, run: &Path, steps: u64, tolerance: f64) -> 
 
 /// Exports, adds a per-atom stress dump, runs LAMMPS and imports; returns the run folder.
 fn lammps_run(lmp: &Path, scene: &Scene, dir: &Path, steps: u64, every: u64) -> PathBuf {
+    lammps_run_from(lmp, scene, None, dir, steps, every)
+}
+
+/// [`lammps_run`] from `state` (a state of `scene`'s run) instead of the scene's initial one.
+fn lammps_run_from(lmp: &Path, scene: &Scene, state: Option<SimState>, dir: &Path, steps: u64, every: u64) -> PathBuf {
     let deck_dir = dir.join("deck");
-    let export = export(scene, None, &deck_dir, Some(steps), Some(every)).unwrap();
+    let export = export(scene, state, &deck_dir, Some(steps), Some(every)).unwrap();
     assert!(export.differences.is_empty(), "{:?}", export.differences);
     let deck = deck_dir.join(DECK_FILE);
     let text = std::fs::read_to_string(&deck).unwrap().replace(
@@ -175,7 +179,7 @@ fn lammps_steps_the_peer_packing_as_shearlab_does_and_its_stress_is_ours() {
     let dir = fresh_dir("lammps_cross_validation");
     let scene = elastic_scene(&dir, "peer_packing", "");
     let run = lammps_run(&lmp, &scene, &dir.join("short"), 10, 1);
-    let (df, dx, f_max) = agree_step_by_step(&scene, &run, 10, 1e-9);
+    let (df, dx, f_max) = agree_step_by_step(scene.build(1).unwrap(), &run, 10, 1e-9);
     eprintln!("steps 1–10: largest force difference {df:.2e} F (F = {f_max:.4e} N), position {dx:.2e} r");
 
     // The stress of a region from the LAMMPS state against LAMMPS' stress/atom.
@@ -266,10 +270,31 @@ fn lammps_steps_the_walled_box_as_shearlab_does() {
     let on_walls = sim.state.wall_contacts.iter().filter(|c| c.state.touching).count();
     assert!(on_walls > 50, "{on_walls} grain–wall contacts: the test must load the walls");
     assert_eq!(initial.particles.len(), sim.state.particles.len());
-    let (df, dx, f_max) = agree_step_by_step(&scene, &run, 10, 1e-9);
+    let (df, dx, f_max) = agree_step_by_step(scene.build(1).unwrap(), &run, 10, 1e-9);
     eprintln!(
         "walled box, {on_walls} grains on walls, steps 1–10: largest force difference {df:.2e} F (F = {f_max:.4e} N), position {dx:.2e} r"
     );
+}
+
+/// A platen: the walled box with its top wall driven down at 5 mm/s (exported as a moving
+/// `region plane`, whose velocity LAMMPS differentiates from its displacement each step) and
+/// gravity on (`fix gravity`). The grains' contact velocities include the wall's, so this
+/// checks the platen's motion and its velocity in the laws; tolerance as the walled box's.
+#[test]
+fn lammps_drives_a_platen_as_shearlab_does() {
+    let Some(lmp) = lammps_or_skip() else { return };
+    let dir = fresh_dir("lammps_platen");
+    let scene = elastic_scene(&dir, "dense_box", "");
+    let mut state = scene.build(1).unwrap().state;
+    let top = state.walls.iter().position(|w| w.position.z > 0.0 && matches!(w.shape, shearlab::dem::WallShape::HalfSpace { normal } if normal.z < 0.0)).expect("a top wall");
+    state.walls[top].velocity = nalgebra::Vector3::new(0.0, 0.0, -5e-3);
+    state.gravity = nalgebra::Vector3::new(0.0, 0.0, -9.81);
+    let run = lammps_run_from(&lmp, &scene, Some(state.clone()), &dir, 10, 1);
+    let sim = Simulation::new(state, 1).unwrap();
+    let on_top = sim.state.wall_contacts.iter().filter(|c| c.state.touching && c.wall as usize == top).count();
+    assert!(on_top > 5, "{on_top} grains on the platen");
+    let (df, dx, f_max) = agree_step_by_step(sim, &run, 10, 1e-9);
+    eprintln!("platen at 5 mm/s with gravity, {on_top} grains on it, steps 1–10: largest force difference {df:.2e} F (F = {f_max:.4e} N), position {dx:.2e} r");
 }
 
 /// Rolling resistance (4.20)–(4.24) against LAMMPS' `rolling sds`, on the peers' packing with
@@ -291,7 +316,7 @@ fn lammps_rolls_the_peer_packing_as_shearlab_does() {
     let dir = fresh_dir("lammps_rolling");
     let scene = elastic_scene(&dir, "peer_packing", ", rolling_shape: 0.5, linear_stiffness: 1000");
     let run = lammps_run(&lmp, &scene, &dir, 10, 1);
-    let (df, dx, f_max) = agree_step_by_step(&scene, &run, 2, 1e-9);
+    let (df, dx, f_max) = agree_step_by_step(scene.build(1).unwrap(), &run, 2, 1e-9);
     let mut sim = scene.build(1).unwrap();
     sim.run_steps(2).unwrap();
     let rolling = sim.state.pairs.iter().filter(|c| c.state.rolling_moment.norm() > 0.0).count();
