@@ -286,7 +286,11 @@ fn lammps_drives_a_platen_as_shearlab_does() {
     let dir = fresh_dir("lammps_platen");
     let scene = elastic_scene(&dir, "dense_box", "");
     let mut state = scene.build(1).unwrap().state;
-    let top = state.walls.iter().position(|w| w.position.z > 0.0 && matches!(w.shape, shearlab::dem::WallShape::HalfSpace { normal } if normal.z < 0.0)).expect("a top wall");
+    let top = state
+        .walls
+        .iter()
+        .position(|w| w.position.z > 0.0 && matches!(w.shape, shearlab::dem::WallShape::HalfSpace { normal } if normal.z < 0.0))
+        .expect("a top wall");
     state.walls[top].velocity = nalgebra::Vector3::new(0.0, 0.0, -5e-3);
     state.gravity = nalgebra::Vector3::new(0.0, 0.0, -9.81);
     let run = lammps_run_from(&lmp, &scene, Some(state.clone()), &dir, 10, 1);
@@ -294,7 +298,9 @@ fn lammps_drives_a_platen_as_shearlab_does() {
     let on_top = sim.state.wall_contacts.iter().filter(|c| c.state.touching && c.wall as usize == top).count();
     assert!(on_top > 5, "{on_top} grains on the platen");
     let (df, dx, f_max) = agree_step_by_step(sim, &run, 10, 1e-9);
-    eprintln!("platen at 5 mm/s with gravity, {on_top} grains on it, steps 1–10: largest force difference {df:.2e} F (F = {f_max:.4e} N), position {dx:.2e} r");
+    eprintln!(
+        "platen at 5 mm/s with gravity, {on_top} grains on it, steps 1–10: largest force difference {df:.2e} F (F = {f_max:.4e} N), position {dx:.2e} r"
+    );
 }
 
 /// Rolling resistance (4.20)–(4.24) against LAMMPS' `rolling sds`, on the peers' packing with
