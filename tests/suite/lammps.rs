@@ -51,8 +51,13 @@ fn lammps() -> Result<PathBuf, String> {
 }
 
 /// `lmp`, or None (the test prints why and passes) when it is missing outside CI; in CI
-/// (`CI` set: `.ci/run` installs Debian's lammps) a missing `lmp` fails the test.
+/// (`CI` set: `.ci/run` installs Debian's lammps) a missing `lmp` fails the test, unless
+/// `.ci/run` could not install it for want of apt-get and said so in `SHEARLAB_LAMMPS_SKIP`.
 fn lammps_or_skip() -> Option<PathBuf> {
+    if let Some(why) = std::env::var_os("SHEARLAB_LAMMPS_SKIP") {
+        eprintln!("skipped: {}", why.to_string_lossy());
+        return None;
+    }
     match lammps() {
         Ok(l) => Some(l),
         Err(why) if std::env::var_os("CI").is_none() => {
