@@ -644,6 +644,35 @@ impl DemRecording {
 }
 
 #[cfg(test)]
+mod arrow_payload_tests {
+    use super::check_arrow_ipc;
+    use rerun::external::arrow::array::{ArrayRef, Int64Array};
+    use rerun::external::arrow::ipc::writer::StreamWriter;
+    use rerun::external::arrow::record_batch::RecordBatch;
+
+    #[test]
+    fn an_arrow_body_longer_than_its_payload_is_found_before_anything_allocates_it() {
+        let column: ArrayRef = std::sync::Arc::new(Int64Array::from((0..1000).collect::<Vec<i64>>()));
+        let batch = RecordBatch::try_from_iter([("x", column)]).unwrap();
+        let mut buf = vec![];
+        let mut w = StreamWriter::try_new(&mut buf, &batch.schema()).unwrap();
+        w.write(&batch).unwrap();
+        w.finish().unwrap();
+        drop(w);
+        assert_eq!(check_arrow_ipc(&buf), Ok(()));
+        // The batch's body (8 000 bytes of values, padded) is named once in its metadata as an
+        // i64; claim 2^60 bytes instead, as a flipped byte can. Arrow's reader would allocate it.
+        let body = 8000i64.to_le_bytes();
+        let at = buf.windows(8).position(|w| w == body).expect("the body length in the metadata");
+        buf[at..at + 8].copy_from_slice(&(1i64 << 60).to_le_bytes());
+        let e = check_arrow_ipc(&buf).unwrap_err();
+        assert!(e.contains("a body of 1152921504606846976 bytes"), "{e}");
+        // Cut inside the metadata.
+        assert!(check_arrow_ipc(&buf[..20]).is_err());
+    }
+}
+
+#[cfg(test)]
 mod band_line_tests {
     use super::*;
 
@@ -753,6 +782,12 @@ pub fn read_recording(path: &Path) -> Result<RecordingContents, RecordingError> 
     // walked first.
     check_rrd_framing(&mut file, bytes).map_err(|reason| RecordingError::Damaged { path: name.clone(), reason })?;
     file.seek(SeekFrom::Start(0)).map_err(|e| RecordingError::Io { path: name.clone(), source: e })?;
+    // Inside a message, an Arrow payload claims its uncompressed size and each Arrow IPC body
+    // its length, and the decoder allocates them before reading (a flipped byte there asked for
+    // 2e17 bytes and aborted the fuzz test in CI): they are checked first as well.
+    let transport = file.try_clone().map_err(|e| RecordingError::Io { path: name.clone(), source: e })?;
+    check_arrow_payloads(transport).map_err(|reason| RecordingError::Damaged { path: name.clone(), reason })?;
+    file.seek(SeekFrom::Start(0)).map_err(|e| RecordingError::Io { path: name.clone(), source: e })?;
     // The decoder also panics on some damaged Arrow buffers (an offset beyond its buffer): a
     // damaged file is an error, not a crash of `shearlab inspect` or the lab's replay.
     std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| decode_recording(&name, file, bytes))).unwrap_or_else(|p| {
@@ -814,6 +849,68 @@ fn check_rrd_framing(file: &mut (impl Read + Seek), n: u64) -> Result<(), String
         read_at(p, &mut head[..4.min((n - p) as usize)])?;
         let what = if n - p >= 4 && &head[..4] == b"RRF2" { "a second recording" } else { "junk" };
         return Err(format!("{} bytes after the recording's footer at byte {p}: {what} appended", n - p));
+    }
+    Ok(())
+}
+
+/// LZ4 expands a block at most ~255-fold: a claimed uncompressed size beyond that is damage.
+const LZ4_MAX_RATIO: usize = 255;
+
+/// Decodes `file` at rerun's transport level (protobuf; every length is checked against its
+/// buffer there) and checks each Arrow message before rerun decodes it: its claimed
+/// uncompressed size within what LZ4 can expand its payload to, and every Arrow IPC message
+/// of the (decompressed) payload with its metadata and body inside it. Transport errors are
+/// left to the decoder, which reports them with its own words.
+fn check_arrow_payloads(file: std::fs::File) -> Result<(), String> {
+    use re_protos::common::v1alpha1::Compression;
+    use re_protos::log_msg::v1alpha1::log_msg::Msg;
+    use rerun::external::re_log_encoding::DecoderTransport;
+    let Ok(messages) = DecoderTransport::decode_eager(BufReader::new(file)) else { return Ok(()) };
+    for (k, msg) in messages.enumerate() {
+        let Ok(Msg::ArrowMsg(a)) = msg else { continue };
+        let payload: std::borrow::Cow<[u8]> = if a.compression == Compression::Lz4 as i32 {
+            let claimed = usize::try_from(a.uncompressed_size).unwrap_or(usize::MAX);
+            if claimed > a.payload.len().saturating_mul(LZ4_MAX_RATIO).saturating_add(64) {
+                return Err(format!("message {k}: claims {claimed} uncompressed bytes from {} compressed", a.payload.len()));
+            }
+            let mut out = vec![0u8; claimed];
+            rerun::external::re_log_encoding::external::lz4_flex::block::decompress_into(&a.payload, &mut out)
+                .map_err(|e| format!("message {k}: its LZ4 payload does not decompress: {e}"))?;
+            out.into()
+        } else {
+            (&a.payload[..]).into()
+        };
+        check_arrow_ipc(&payload).map_err(|e| format!("message {k}: {e}"))?;
+    }
+    Ok(())
+}
+
+/// Every Arrow IPC stream message in `buf` (continuation marker, metadata length, flatbuffer
+/// metadata, body) has its metadata and its body inside `buf`.
+fn check_arrow_ipc(buf: &[u8]) -> Result<(), String> {
+    let word = |p: usize| buf.get(p..p + 4).map(|b| u32::from_le_bytes(b.try_into().expect("4 bytes")));
+    let mut p = 0usize;
+    while let Some(mut len) = word(p) {
+        p += 4;
+        if len == 0xFFFF_FFFF {
+            len = word(p).ok_or_else(|| format!("Arrow IPC: cut after the continuation marker at byte {p}"))?;
+            p += 4;
+        }
+        if len == 0 {
+            return Ok(()); // end of stream
+        }
+        let len = len as usize;
+        let meta = buf
+            .get(p..p.saturating_add(len))
+            .ok_or_else(|| format!("Arrow IPC: metadata of {len} bytes at byte {p} runs past the payload"))?;
+        let message =
+            rerun::external::arrow::ipc::root_as_message(meta).map_err(|e| format!("Arrow IPC: damaged metadata at byte {p}: {e}"))?;
+        p += len;
+        let body = usize::try_from(message.bodyLength()).map_err(|_| format!("Arrow IPC: negative body length at byte {p}"))?;
+        if body > buf.len() - p {
+            return Err(format!("Arrow IPC: a body of {body} bytes at byte {p}, only {} follow", buf.len() - p));
+        }
+        p += body;
     }
     Ok(())
 }
