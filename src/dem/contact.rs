@@ -5,7 +5,7 @@ use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 
 use super::laws::{self, rolling::RollingParams};
-use super::material::{PairParams, PairTangential};
+use super::material::PairParams;
 
 /// History and last response of one candidate contact (grain–grain or grain–wall).
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
@@ -119,10 +119,7 @@ pub fn evaluate(p: &PairParams, k: &ContactKinematics, st: &mut ContactState, dt
     let limit_force = if implicit_dashpot { (normal.elastic + st.damper_force).max(0.0) } else { normal.force };
     let v_t = k.v_c - n * k.v_c.dot(&n);
     let v_t_end = k.v_c_end - n * vn_end;
-    let k_t = match p.tangential {
-        PairTangential::Constant(kt) => kt,
-        PairTangential::Mindlin { g_star } => 8.0 * g_star * (k.r_star * k.delta).sqrt(),
-    };
+    let k_t = p.tangential.stiffness(k.r_star, k.delta);
     let tan = laws::tangential_force(
         &mut st.tangential_spring,
         &n,

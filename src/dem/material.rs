@@ -237,6 +237,18 @@ pub enum PairTangential {
     Mindlin { g_star: f64 },
 }
 
+impl PairTangential {
+    /// K_t in N/m at overlap `delta` (m) and effective radius `r_star` (m): the constant, or
+    /// Mindlin's 8 G* √(R* δ) (MODEL.md §4).
+    #[inline(always)]
+    pub fn stiffness(&self, r_star: f64, delta: f64) -> f64 {
+        match *self {
+            PairTangential::Constant(kt) => kt,
+            PairTangential::Mindlin { g_star } => 8.0 * g_star * (r_star * delta).sqrt(),
+        }
+    }
+}
+
 fn geometric_mean(a: f64, b: f64) -> f64 {
     (a * b).sqrt()
 }

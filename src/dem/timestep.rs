@@ -243,10 +243,7 @@ pub fn network_limit(state: &SimState, table: &PairTable, wall_overlap: impl Fn(
         let m_star = mj.map_or(mi, |mj| mi * mj / (mi + mj));
         let k_n = tangent_stiffness(&pp.normal, delta, r_star);
         let d_n = if implicit { 0.0 } else { crate::dem::laws::normal_force(&pp.normal, delta, 0.0, r_star, m_star).damping };
-        let k_t = match pp.tangential {
-            PairTangential::Constant(kt) => kt,
-            PairTangential::Mindlin { g_star } => 8.0 * g_star * (r_star * delta).sqrt(),
-        };
+        let k_t = pp.tangential.stiffness(r_star, delta);
         let k_phi = if pp.rolling_shape > 0.0 { pp.rolling_stiffness * (pp.rolling_shape * r_ij).powi(2) / 4.0 } else { 0.0 };
         let d_t = pp.tangential_damping;
         let u_t = 1.0 / mi + ri / (mi * ti).sqrt() + inv(mi, mj) + rj * inv(mi, tj);

@@ -395,7 +395,7 @@ pub fn deck(scene: &Scene, st: &SimState, steps: u64, dump_every: u64) -> Result
     let _ = writeln!(d, "# Run:    lmp -in {DECK_FILE}          (MPI: mpirun -np N lmp -in {DECK_FILE})");
     let _ = writeln!(
         d,
-        "# Import: shearlab import lammps {DUMP_DIR}/atoms.*.dump --scene {} --out RUN_DIR",
+        "# Import: shearlab import lammps {DUMP_DIR}/{ATOM_DUMP} --scene {} --out RUN_DIR",
         scene.path.canonicalize().unwrap_or_else(|_| scene.path.clone()).display()
     );
     let _ = writeln!(d, "#");

@@ -18,7 +18,7 @@ use std::path::{Path, PathBuf};
 use nalgebra::Vector3;
 
 use crate::dem::contact::{ContactState, PairContact};
-use crate::dem::material::{Material, PairTangential, mix};
+use crate::dem::material::{Material, PairTable};
 use crate::dem::{Periodic, SimState};
 use crate::io::scene::Scene;
 
@@ -34,6 +34,13 @@ pub struct DumpAtom {
     pub angular_velocity: Vector3<f64>,
     pub force: Vector3<f64>,
     pub torque: Vector3<f64>,
+}
+
+impl DumpAtom {
+    /// The density its mass and radius give, kg/m³.
+    pub fn density(&self) -> f64 {
+        self.mass / (4.0 / 3.0 * std::f64::consts::PI * self.radius.powi(3))
+    }
 }
 
 /// One frame of a per-atom dump: its step, time (if dumped), box and atoms in ascending id.
@@ -337,8 +344,7 @@ pub fn frame_state(template: &SimState, frame: &AtomFrame, pairs: Option<(&Path,
                 st.materials.len()
             ));
         }
-        let density = a.mass / (4.0 / 3.0 * std::f64::consts::PI * a.radius.powi(3));
-        let i = st.particles.push(a.position, a.radius, density, material as u16);
+        let i = st.particles.push(a.position, a.radius, a.density(), material as u16);
         st.particles.mass[i] = a.mass;
         st.particles.inertia[i] = 0.4 * a.mass * a.radius * a.radius;
         st.particles.velocity[i] = a.velocity;
@@ -349,6 +355,7 @@ pub fn frame_state(template: &SimState, frame: &AtomFrame, pairs: Option<(&Path,
     }
     if let Some((pair_file, pf)) = pairs {
         let p = &st.particles;
+        let table = PairTable::build(&st.materials);
         for row in &pf.pairs {
             let at = |id: u64| {
                 index
@@ -380,13 +387,12 @@ pub fn frame_state(template: &SimState, frame: &AtomFrame, pairs: Option<(&Path,
             }
             let n = d / dist;
             let tangential = row.tangential * sign;
-            let params = mix(&st.materials[p.material[i] as usize], &st.materials[p.material[j] as usize]).map_err(|e| e.to_string())?;
+            let (a, b) = (p.material[i], p.material[j]);
+            table.check(a, b).map_err(|e| e.to_string())?;
+            let params = table.get(a, b);
             let delta = p.radius[i] + p.radius[j] - dist;
             let r_star = p.radius[i] * p.radius[j] / (p.radius[i] + p.radius[j]);
-            let k_t = match params.tangential {
-                PairTangential::Constant(k) => k,
-                PairTangential::Mindlin { g_star } => 8.0 * g_star * (r_star * delta).sqrt(),
-            };
+            let k_t = params.tangential.stiffness(r_star, delta);
             let state = ContactState {
                 touching: true,
                 sliding: tangential.norm() >= params.dynamic_friction * row.normal * (1.0 - 1e-12) && tangential.norm() > 0.0,
@@ -484,12 +490,8 @@ pub fn import(atom_files: &[PathBuf], pair_files: &[PathBuf], scene: Option<&Sce
             let materials = (1..=types)
                 .map(|t| {
                     let of_type: Vec<&DumpAtom> = first.atoms.iter().filter(|a| a.kind as usize == t).collect();
-                    let density = if of_type.is_empty() {
-                        1.0
-                    } else {
-                        of_type.iter().map(|a| a.mass / (4.0 / 3.0 * std::f64::consts::PI * a.radius.powi(3))).sum::<f64>()
-                            / of_type.len() as f64
-                    };
+                    let density =
+                        if of_type.is_empty() { 1.0 } else { of_type.iter().map(|a| a.density()).sum::<f64>() / of_type.len() as f64 };
                     Material::elastic(&format!("type {t}"), density, 1e8, 0.3)
                 })
                 .collect();
