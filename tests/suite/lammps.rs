@@ -26,7 +26,7 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use nalgebra::Matrix3;
+use nalgebra::{Matrix3, Vector3};
 use shearlab::analysis::homogenisation::LoadContext;
 use shearlab::analysis::homogenisation::rev::{ContactIndex, build_rev};
 use shearlab::analysis::homogenisation::stress::rev_stress;
@@ -97,8 +97,8 @@ fn elastic_scene(dir: &Path, name: &str, material_fields: &str) -> Scene {
 /// Steps `sim` here for `steps` steps against the LAMMPS run `run` (dumped every step):
 /// every grain's force within `tolerance` of the largest contact force F of the first state,
 /// its position within 1e-12 of its radius, the same number of touching pairs. Returns the
-/// largest differences seen (force / F, distance / r) and F.
-fn agree_step_by_step(mut sim: Simulation, run: &Path, steps: u64, tolerance: f64) -> (f64, f64, f64) {
+/// simulation where it stopped, the largest differences seen (force / F, distance / r) and F.
+fn agree_step_by_step(mut sim: Simulation, run: &Path, steps: u64, tolerance: f64) -> (Simulation, f64, f64, f64) {
     let initial = read_state(&state_file(run, 0)).unwrap();
     let f_max = largest_contact_force(&initial);
     let mut worst = (0.0f64, 0.0f64);
@@ -123,7 +123,7 @@ fn agree_step_by_step(mut sim: Simulation, run: &Path, steps: u64, tolerance: f6
         let touching = ours.pairs.iter().filter(|c| c.state.touching).count();
         assert_eq!(theirs.pairs.len(), touching, "step {k}: touching pairs");
     }
-    (worst.0, worst.1, f_max)
+    (sim, worst.0, worst.1, f_max)
 }
 
 /// Exports, adds a per-atom stress dump, runs LAMMPS and imports; returns the run folder.
@@ -174,6 +174,11 @@ fn largest_contact_force(st: &SimState) -> f64 {
         .fold(0.0, f64::max)
 }
 
+/// The largest per-grain difference between two vector fields (forces, torques), in their unit.
+fn largest_difference(a: &[Vector3<f64>], b: &[Vector3<f64>]) -> f64 {
+    a.iter().zip(b).map(|(x, y)| (x - y).norm()).fold(0.0, f64::max)
+}
+
 fn coordination(st: &SimState) -> f64 {
     2.0 * st.pairs.iter().filter(|c| c.state.touching).count() as f64 / st.particles.len() as f64
 }
@@ -184,7 +189,7 @@ fn lammps_steps_the_peer_packing_as_shearlab_does_and_its_stress_is_ours() {
     let dir = fresh_dir("lammps_cross_validation");
     let scene = elastic_scene(&dir, "peer_packing", "");
     let run = lammps_run(&lmp, &scene, &dir.join("short"), 10, 1);
-    let (df, dx, f_max) = agree_step_by_step(scene.build(1).unwrap(), &run, 10, 1e-9);
+    let (_, df, dx, f_max) = agree_step_by_step(scene.build(1).unwrap(), &run, 10, 1e-9);
     eprintln!("steps 1–10: largest force difference {df:.2e} F (F = {f_max:.4e} N), position {dx:.2e} r");
 
     // The stress of a region from the LAMMPS state against LAMMPS' stress/atom.
@@ -192,7 +197,7 @@ fn lammps_steps_the_peer_packing_as_shearlab_does_and_its_stress_is_ours() {
     let per_atom = stress_atom(&dir.join("short"), 10);
     let index = ContactIndex::new(&st);
     let ctx = LoadContext::new(&st, &index);
-    let d50 = 2.0 * 1.503e-4;
+    let d50 = shearlab::analysis::homogenisation::d50(&st);
     for centre in [0usize, 500, 999] {
         let rev = build_rev(&st, centre, 5.0 * d50).unwrap();
         let ours = rev_stress(&ctx, &rev);
@@ -244,13 +249,12 @@ fn lammps_steps_the_peer_packing_as_shearlab_does_and_its_stress_is_ours() {
         (m, (v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / (v.len() - 1) as f64).sqrt())
     };
     let p = &theirs.particles;
-    let f_max = largest_contact_force(&read_state(&state_file(&run, 0)).unwrap());
     let ke_theirs: f64 = (0..p.len())
         .map(|i| 0.5 * p.mass[i] * p.velocity[i].norm_squared() + 0.5 * p.inertia[i] * p.angular_velocity[i].norm_squared())
         .sum();
     let ours_ke = sim.state.energy.kinetic;
     let ((ke_m, ke_sd), (z_m, z_sd)) = (mean_sd(&ke), mean_sd(&z));
-    let force_gap = (0..p.len()).map(|i| (p.force[i] - sim.state.particles.force[i]).norm()).fold(0.0, f64::max) / f_max;
+    let force_gap = largest_difference(&p.force, &sim.state.particles.force) / f_max;
     eprintln!(
         "after 1000 steps: kinetic energy {ke_theirs:.6e} J in LAMMPS, {ours_ke:.6e} J here (last 100 steps {ke_m:.6e} ± {ke_sd:.2e}); coordination {:.4} vs {:.4} ({z_m:.4} ± {z_sd:.4}); largest per-grain force gap {force_gap:.2e} F",
         coordination(&theirs),
@@ -270,12 +274,10 @@ fn lammps_steps_the_walled_box_as_shearlab_does() {
     let dir = fresh_dir("lammps_walled_box");
     let scene = elastic_scene(&dir, "dense_box", "");
     let run = lammps_run(&lmp, &scene, &dir, 10, 1);
-    let initial = read_state(&state_file(&run, 0)).unwrap();
     let sim = scene.build(1).unwrap();
     let on_walls = sim.state.wall_contacts.iter().filter(|c| c.state.touching).count();
     assert!(on_walls > 50, "{on_walls} grain–wall contacts: the test must load the walls");
-    assert_eq!(initial.particles.len(), sim.state.particles.len());
-    let (df, dx, f_max) = agree_step_by_step(scene.build(1).unwrap(), &run, 10, 1e-9);
+    let (_, df, dx, f_max) = agree_step_by_step(sim, &run, 10, 1e-9);
     eprintln!(
         "walled box, {on_walls} grains on walls, steps 1–10: largest force difference {df:.2e} F (F = {f_max:.4e} N), position {dx:.2e} r"
     );
@@ -302,7 +304,7 @@ fn lammps_drives_a_platen_as_shearlab_does() {
     let sim = Simulation::new(state, 1).unwrap();
     let on_top = sim.state.wall_contacts.iter().filter(|c| c.state.touching && c.wall as usize == top).count();
     assert!(on_top > 5, "{on_top} grains on the platen");
-    let (df, dx, f_max) = agree_step_by_step(sim, &run, 10, 1e-9);
+    let (_, df, dx, f_max) = agree_step_by_step(sim, &run, 10, 1e-9);
     eprintln!(
         "platen at 5 mm/s with gravity, {on_top} grains on it, steps 1–10: largest force difference {df:.2e} F (F = {f_max:.4e} N), position {dx:.2e} r"
     );
@@ -327,21 +329,18 @@ fn lammps_rolls_the_peer_packing_as_shearlab_does() {
     let dir = fresh_dir("lammps_rolling");
     let scene = elastic_scene(&dir, "peer_packing", ", rolling_shape: 0.5, linear_stiffness: 1000");
     let run = lammps_run(&lmp, &scene, &dir, 10, 1);
-    let (df, dx, f_max) = agree_step_by_step(scene.build(1).unwrap(), &run, 2, 1e-9);
-    let mut sim = scene.build(1).unwrap();
-    sim.run_steps(2).unwrap();
+    let (mut sim, df, dx, f_max) = agree_step_by_step(scene.build(1).unwrap(), &run, 2, 1e-9);
     let rolling = sim.state.pairs.iter().filter(|c| c.state.rolling_moment.norm() > 0.0).count();
     assert!(rolling > 1000, "{rolling} contacts carry a rolling moment at step 2");
     let theirs = read_state(&state_file(&run, 2)).unwrap();
     let r_max = sim.state.particles.radius.iter().cloned().fold(0.0, f64::max);
-    let gap = (0..theirs.particles.len()).map(|i| (theirs.particles.torque[i] - sim.state.particles.torque[i]).norm()).fold(0.0, f64::max)
-        / (f_max * r_max);
+    let gap = largest_difference(&theirs.particles.torque, &sim.state.particles.torque) / (f_max * r_max);
     assert!(gap <= 1e-9, "torques at step 2 differ by {gap:e} F r_max");
     sim.run_steps(8).unwrap();
     let theirs = read_state(&state_file(&run, 10)).unwrap();
     let p = &theirs.particles;
-    let gap_10 = (0..p.len()).map(|i| (p.torque[i] - sim.state.particles.torque[i]).norm()).fold(0.0, f64::max) / (f_max * r_max);
-    let force_10 = (0..p.len()).map(|i| (p.force[i] - sim.state.particles.force[i]).norm()).fold(0.0, f64::max) / f_max;
+    let gap_10 = largest_difference(&p.torque, &sim.state.particles.torque) / (f_max * r_max);
+    let force_10 = largest_difference(&p.force, &sim.state.particles.force) / f_max;
     eprintln!(
         "rolling, {rolling} contacts with a moment: steps 1–2 forces within {df:.2e} F (F = {f_max:.4e} N), positions {dx:.2e} r, torques {gap:.2e} F r_max; at step 10 (second-order spring transport, not asserted) forces {force_10:.2e} F, torques {gap_10:.2e} F r_max"
     );
