@@ -186,16 +186,20 @@ enum Command {
     Inspect { recording: PathBuf },
     /// Parse a scene, build its state and print the time step and its critical limits.
     Check { scene: PathBuf },
-    /// Throughput benchmark: particle-steps per second of a dense packing.
     /// Speed against accuracy: errors and cost of each time step and contact method on the
-    /// Chung & Ooi test-1 impact, written to OUT/accuracy_impact.csv and two charts.
+    /// Chung & Ooi test-1 impact (`--suite impact`: OUT/accuracy_impact.csv and two charts), or
+    /// the Δt at which each scheme fails on MODEL.md §8's oscillators (`--suite limits`:
+    /// OUT/accuracy_limits.csv, the trials and a chart).
     Accuracy {
-        /// Which suite (only `impact` so far).
         #[arg(long, value_enum, default_value_t = AccuracySuite::Impact)]
         suite: AccuracySuite,
         #[arg(long, default_value = "accuracy")]
         out: PathBuf,
+        /// Grains of the dense confined packing of the limits suite.
+        #[arg(long, default_value_t = 1000)]
+        grains: usize,
     },
+    /// Throughput benchmark: particle-steps per second of a dense packing.
     Bench {
         /// Particle counts.
         #[arg(long, value_delimiter = ',', default_value = "1000,10000,50000")]
@@ -308,6 +312,10 @@ fn thread_count(text: &str) -> Result<usize, String> {
 enum AccuracySuite {
     /// CO-T1: two glass spheres meeting head-on at 10 m/s each.
     Impact,
+    /// Stability limits: an undamped Hertz pair, Table 5.1's over-damped pair, a bonded chain,
+    /// membrane springs and a dense confined packing, each scheme run up to where the guard
+    /// stops it.
+    Limits,
 }
 
 #[derive(Subcommand)]
@@ -524,7 +532,7 @@ fn run(cli: Cli) -> Result<()> {
             }
             Ok(())
         }
-        Command::Accuracy { suite: AccuracySuite::Impact, out } => {
+        Command::Accuracy { suite: AccuracySuite::Impact, out, .. } => {
             use shearlab::app::accuracy::{STEPS_PER_CONTACT, impact_suite, write_impact_suite};
             let rows = impact_suite(&STEPS_PER_CONTACT).map_err(anyhow::Error::msg)?;
             println!(
@@ -548,6 +556,36 @@ fn run(cli: Cli) -> Result<()> {
                 }
             }
             let files = write_impact_suite(&out, &rows).with_context(|| format!("writing into {}", out.display()))?;
+            println!("wrote {} into {}", files.join(", "), out.display());
+            Ok(())
+        }
+        Command::Accuracy { suite: AccuracySuite::Limits, out, grains } => {
+            use shearlab::lab::limits::{HORIZON_STEPS, limits_suite};
+            let rows = limits_suite(grains, HORIZON_STEPS).map_err(anyhow::Error::msg)?;
+            println!(
+                "{:<32} {:<18} {:>10} {:>5} {:>8} {:>8} {:>10} {:>8} {:>10}  limit mode",
+                "case", "scheme", "limit [s]", "z", "stable", "fails", "/undamped", "/set-up", "/running"
+            );
+            for r in &rows {
+                println!(
+                    "{:<32} {:<18} {:>10.3e} {:>5.2} {:>8.3} {:>8.3} {:>10.3} {:>8.3} {:>10.3}  {}",
+                    r.case.label(),
+                    r.scheme.label(),
+                    r.estimates.limit,
+                    r.estimates.contacts_per_grain,
+                    r.stable_ratio,
+                    r.failing_ratio,
+                    r.failing_over_undamped(),
+                    r.failing_over_setup(),
+                    r.failing_over_running(),
+                    r.estimates.mode
+                );
+                if let Some(why) = &r.failure {
+                    println!("{:<32} guard: {why}", "");
+                }
+            }
+            let files =
+                shearlab::app::accuracy::write_limits_suite(&out, &rows).with_context(|| format!("writing into {}", out.display()))?;
             println!("wrote {} into {}", files.join(", "), out.display());
             Ok(())
         }

@@ -262,3 +262,76 @@ pub fn write_impact_suite(out: &Path, rows: &[ImpactRow]) -> std::io::Result<Vec
     step.write_png(&out.join("accuracy_impact_step.png")).map_err(to_io)?;
     Ok(vec!["accuracy_impact.csv".into(), "accuracy_impact_cost.png".into(), "accuracy_impact_step.png".into()])
 }
+
+/// Writes the stability-limit suite ([`crate::lab::limits`]) into `out`, atomically:
+/// `accuracy_limits.csv` (one row per case and scheme: the estimates, the last bounded and the
+/// first failing Δt ratio, the guard's message), `accuracy_limits_trials.csv` (every trial)
+/// and the chart `accuracy_limits.png` (the largest energy-balance residual of each trial
+/// against its Δt ratio; a series ends where the guard stopped the run). Returns the names.
+pub fn write_limits_suite(out: &Path, rows: &[crate::lab::limits::LimitRow]) -> std::io::Result<Vec<String>> {
+    std::fs::create_dir_all(out)?;
+    let field = |m: &Option<String>| m.as_deref().map_or(String::new(), |m| m.replace([',', '"', '\n'], " "));
+    let mut csv = String::from(
+        "case,scheme,limit_s,limit_mode,undamped_limit_s,setup_limit_s,setup_mode,running_critical_s,contacts_per_grain,stable_ratio,failing_ratio,failing_over_undamped,failing_over_setup,failing_over_running,failure\n",
+    );
+    let mut trials = String::from("case,scheme,ratio,dt_s,max_residual_over_supplied,failed,reported_dt_ratio,failure\n");
+    for r in rows {
+        let e = &r.estimates;
+        csv += &format!(
+            "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}\n",
+            r.case.label(),
+            r.scheme.label(),
+            e.limit,
+            e.mode.replace(',', " "),
+            e.undamped,
+            e.setup,
+            e.setup_mode.replace(',', " "),
+            e.running,
+            e.contacts_per_grain,
+            r.stable_ratio,
+            r.failing_ratio,
+            r.failing_over_undamped(),
+            r.failing_over_setup(),
+            r.failing_over_running(),
+            field(&r.failure)
+        );
+        for t in &r.trials {
+            trials += &format!(
+                "{},{},{},{},{},{},{},{}\n",
+                r.case.label(),
+                r.scheme.label(),
+                t.ratio,
+                t.ratio * e.limit,
+                t.residual,
+                t.failure.is_some(),
+                t.reported_ratio,
+                field(&t.failure)
+            );
+        }
+    }
+    write_atomic(&out.join("accuracy_limits.csv"), csv.as_bytes())?;
+    write_atomic(&out.join("accuracy_limits_trials.csv"), trials.as_bytes())?;
+    // A residual at round-off is drawn at 1e-16; a non-finite one (NaN state) at 1e3.
+    let lg = |x: f64| if x.is_finite() { x.max(1e-16).log10() } else { 3.0 };
+    let series = rows
+        .iter()
+        .map(|r| {
+            let mut t: Vec<_> = r.trials.iter().collect();
+            t.sort_by(|a, b| a.ratio.total_cmp(&b.ratio));
+            Series {
+                label: format!("{} {}: fails at {:.3}×", r.case.label(), r.scheme.label(), r.failing_ratio),
+                points: t.iter().map(|t| (t.ratio.log10(), lg(t.residual))).collect(),
+                dashed: r.scheme == crate::lab::limits::LimitScheme::ImplicitDamping,
+            }
+        })
+        .collect();
+    let chart = Chart {
+        title: "Where methods fail: energy-balance residual against Δt over each oscillator's estimated limit".into(),
+        x_label: "log10 Δt / the contact network's estimated limit at the start".into(),
+        y_label: "log10 largest |residual| / energy supplied".into(),
+        series,
+    };
+    let to_io = |e: crate::io::chart::ChartError| std::io::Error::other(e.to_string());
+    chart.write_png(&out.join("accuracy_limits.png")).map_err(to_io)?;
+    Ok(vec!["accuracy_limits.csv".into(), "accuracy_limits_trials.csv".into(), "accuracy_limits.png".into()])
+}

@@ -190,22 +190,94 @@ pub enum SimError {
         "time step {dt:e} s exceeds the critical step {critical:e} s ({mode}); choose a smaller step, or set allow_above_critical for a stability study"
     )]
     TimeStepAboveCritical { dt: f64, critical: f64, mode: String },
-    #[error("non-finite {quantity} of particle {particle} at step {step} (t = {time:e} s): the integration diverged")]
-    NonFinite { step: u64, time: f64, particle: usize, quantity: &'static str },
+    #[error(
+        "non-finite {quantity} of particle {particle} at step {step} (t = {time:e} s): the integration diverged; the time step {dt:e} s is {} the running critical step", ratio_text(*dt_ratio, critical_mode)
+    )]
+    NonFinite { step: u64, time: f64, particle: usize, quantity: &'static str, dt: f64, dt_ratio: f64, critical_mode: String },
     #[error("non-finite {quantity} of wall '{wall}' at step {step} (t = {time:e} s)")]
     NonFiniteWall { step: u64, time: f64, wall: String, quantity: &'static str },
     #[error(
-        "particle {particle} left the domain at step {step} (t = {time:e} s): position ({:e}, {:e}, {:e}) m is outside [{:e}, {:e}] × [{:e}, {:e}] × [{:e}, {:e}] m, speed {speed:e} m/s. It was shot out of the packing: look for a time step too large for the impact speeds, or overlapping grains at the start", position[0], position[1], position[2], lo[0], hi[0], lo[1], hi[1], lo[2], hi[2]
+        "particle {particle} left the domain at step {step} (t = {time:e} s): position ({:e}, {:e}, {:e}) m is outside [{:e}, {:e}] × [{:e}, {:e}] × [{:e}, {:e}] m, speed {speed:e} m/s. It was shot out of the packing: look for a time step too large for the impact speeds (Δt is {} the running critical step), or overlapping grains at the start", position[0], position[1], position[2], lo[0], hi[0], lo[1], hi[1], lo[2], hi[2], ratio_text(*dt_ratio, critical_mode)
     )]
-    LeftDomain { step: u64, time: f64, particle: usize, position: [f64; 3], lo: [f64; 3], hi: [f64; 3], speed: f64 },
+    LeftDomain {
+        step: u64,
+        time: f64,
+        particle: usize,
+        position: [f64; 3],
+        lo: [f64; 3],
+        hi: [f64; 3],
+        speed: f64,
+        dt_ratio: f64,
+        critical_mode: String,
+    },
     #[error(
-        "overlap of particle {particle} with {partner} at step {step} (t = {time:e} s): δ = {overlap:e} m is {fraction:.3} of the radius {radius:e} m, beyond {limit} (Hertz holds for small δ/r only). A grain passed into another or into a wall: the time step {dt:e} s is too large for the impact speed, or the scene starts with grains overlapping"
+        "overlap of particle {particle} with {partner} at step {step} (t = {time:e} s): δ = {overlap:e} m is {fraction:.3} of the radius {radius:e} m, beyond {limit} (Hertz holds for small δ/r only). A grain passed into another or into a wall: the time step {dt:e} s ({} the running critical step) is too large for the impact speed, or the scene starts with grains overlapping", ratio_text(*dt_ratio, critical_mode)
     )]
-    Overlap { step: u64, time: f64, particle: usize, partner: String, overlap: f64, radius: f64, fraction: f64, limit: f64, dt: f64 },
+    Overlap {
+        step: u64,
+        time: f64,
+        particle: usize,
+        partner: String,
+        overlap: f64,
+        radius: f64,
+        fraction: f64,
+        limit: f64,
+        dt: f64,
+        dt_ratio: f64,
+        critical_mode: String,
+    },
     #[error(
-        "energy grows without a source at step {step} (t = {time:e} s): the integration created {energy:e} J since step {window_start}, more than {factor:e}× the {supplied:e} J that interval was given; fastest particle {particle}. The time step {dt:e} s is probably above the stable limit"
+        "energy grows without a source at step {step} (t = {time:e} s): the integration created {energy:e} J since step {window_start}, more than {factor:e}× the {supplied:e} J that interval was given; fastest particle {particle}. The time step {dt:e} s, {} the running critical step, is probably above the stable limit", ratio_text(*dt_ratio, critical_mode)
     )]
-    EnergyGrowth { step: u64, time: f64, particle: usize, energy: f64, supplied: f64, factor: f64, dt: f64, window_start: u64 },
+    EnergyGrowth {
+        step: u64,
+        time: f64,
+        particle: usize,
+        energy: f64,
+        supplied: f64,
+        factor: f64,
+        dt: f64,
+        window_start: u64,
+        dt_ratio: f64,
+        critical_mode: String,
+    },
+}
+
+/// "1.340 × (normal spring grain–grain …)": how a diverged run's Δt stands to the running
+/// critical step ([`Simulation::running_critical_step`], evaluated on the state the guard
+/// stopped), or why that ratio is unknown.
+fn ratio_text(dt_ratio: f64, critical_mode: &str) -> String {
+    if dt_ratio.is_finite() { format!("{dt_ratio:.3} × ({critical_mode})") } else { format!("of unknown ratio to ({critical_mode})") }
+}
+
+impl SimError {
+    /// Stamps a guard's error with Δt over the running critical step (`ratio`) and that step's
+    /// mode; other errors pass unchanged.
+    fn with_step_ratio(mut self, ratio: f64, mode: &str) -> Self {
+        match &mut self {
+            SimError::NonFinite { dt_ratio, critical_mode, .. }
+            | SimError::LeftDomain { dt_ratio, critical_mode, .. }
+            | SimError::Overlap { dt_ratio, critical_mode, .. }
+            | SimError::EnergyGrowth { dt_ratio, critical_mode, .. } => {
+                *dt_ratio = ratio;
+                *critical_mode = mode.to_string();
+            }
+            _ => {}
+        }
+        self
+    }
+
+    /// Δt over the running critical step when the guard stopped the run (NaN for other
+    /// errors, or where no limit could be evaluated).
+    pub fn dt_ratio(&self) -> f64 {
+        match self {
+            SimError::NonFinite { dt_ratio, .. }
+            | SimError::LeftDomain { dt_ratio, .. }
+            | SimError::Overlap { dt_ratio, .. }
+            | SimError::EnergyGrowth { dt_ratio, .. } => *dt_ratio,
+            _ => f64::NAN,
+        }
+    }
 }
 
 /// Totals of the bond and membrane loads of one evaluation.
@@ -1096,6 +1168,24 @@ impl Simulation {
 
     /// Advances one step Δt = `state.dt` (see the module documentation for the sequence).
     pub fn step(&mut self) -> Result<(), SimError> {
+        self.advance().map_err(|e| self.stamp_step_ratio(e))
+    }
+
+    /// A guard's error with Δt over the running critical step of the state it stopped: what a
+    /// user needs to choose the next step. Evaluated once, on the error path.
+    fn stamp_step_ratio(&self, e: SimError) -> SimError {
+        if matches!(e, SimError::NonFinite { .. } | SimError::LeftDomain { .. } | SimError::Overlap { .. } | SimError::EnergyGrowth { .. })
+        {
+            match self.running_critical_step() {
+                Some(limit) if limit.dt > 0.0 => e.with_step_ratio(self.state.dt / limit.dt, &limit.mode),
+                _ => e.with_step_ratio(f64::NAN, "no spring limit"),
+            }
+        } else {
+            e
+        }
+    }
+
+    fn advance(&mut self) -> Result<(), SimError> {
         let dt = self.state.dt;
         let t0 = Instant::now();
         self.kick_drift(dt);
@@ -1150,7 +1240,15 @@ impl Simulation {
             }
             for (quantity, v) in [("position", x), ("velocity", &p.velocity[i]), ("angular velocity", &p.angular_velocity[i])] {
                 if !finite(v) {
-                    return Err(SimError::NonFinite { step, time, particle: i, quantity });
+                    return Err(SimError::NonFinite {
+                        step,
+                        time,
+                        particle: i,
+                        quantity,
+                        dt: st.dt,
+                        dt_ratio: f64::NAN,
+                        critical_mode: String::new(),
+                    });
                 }
             }
             return Err(SimError::LeftDomain {
@@ -1161,11 +1259,21 @@ impl Simulation {
                 lo: [lo.x, lo.y, lo.z],
                 hi: [hi.x, hi.y, hi.z],
                 speed: p.velocity[i].norm(),
+                dt_ratio: f64::NAN,
+                critical_mode: String::new(),
             });
         }
         if let Some(i) = p.velocity.iter().zip(&p.angular_velocity).position(|(v, w)| !(finite(v) && finite(w))) {
             let quantity = if finite(&p.velocity[i]) { "angular velocity" } else { "velocity" };
-            return Err(SimError::NonFinite { step, time, particle: i, quantity });
+            return Err(SimError::NonFinite {
+                step,
+                time,
+                particle: i,
+                quantity,
+                dt: st.dt,
+                dt_ratio: f64::NAN,
+                critical_mode: String::new(),
+            });
         }
         Ok(())
     }
@@ -1669,10 +1777,26 @@ impl Simulation {
             ];
             for (quantity, values) in fields {
                 if let Some(particle) = values.iter().position(|v| !finite(v)) {
-                    return Err(SimError::NonFinite { step: st.step, time: st.time, particle, quantity });
+                    return Err(SimError::NonFinite {
+                        step: st.step,
+                        time: st.time,
+                        particle,
+                        quantity,
+                        dt: st.dt,
+                        dt_ratio: f64::NAN,
+                        critical_mode: String::new(),
+                    });
                 }
             }
-            return Err(SimError::NonFinite { step: st.step, time: st.time, particle: 0, quantity: "contact energy" });
+            return Err(SimError::NonFinite {
+                step: st.step,
+                time: st.time,
+                particle: 0,
+                quantity: "contact energy",
+                dt: st.dt,
+                dt_ratio: f64::NAN,
+                critical_mode: String::new(),
+            });
         }
         let d = self.ws.deepest;
         if d.fraction > MAX_OVERLAP_FRACTION {
@@ -1687,6 +1811,8 @@ impl Simulation {
                 fraction: d.fraction,
                 limit: MAX_OVERLAP_FRACTION,
                 dt: st.dt,
+                dt_ratio: f64::NAN,
+                critical_mode: String::new(),
             });
         }
         // Energy created in this window against what the window was given.
@@ -1710,6 +1836,8 @@ impl Simulation {
                 factor: tolerance,
                 dt: st.dt,
                 window_start,
+                dt_ratio: f64::NAN,
+                critical_mode: String::new(),
             });
         }
         Ok(())

@@ -220,7 +220,7 @@ pub fn critical_time_step_under(state: &SimState, table: &PairTable, scheme: Das
 /// the damped limit (2/ω)(√(1+ζ²) − ζ) at ζ = c/(2ω), conservative in both ω and c.
 ///
 /// `wall_overlap(grain, wall)` is the overlap δ of a wall contact, m (the step's own query).
-/// Returns `None` when nothing touches.
+/// Returns `None` when nothing touches and nothing is bonded or held by a membrane spring.
 pub fn network_limit(state: &SimState, table: &PairTable, wall_overlap: impl Fn(usize, usize) -> f64) -> Option<StepLimit> {
     let p = &state.particles;
     let n = p.len();
@@ -278,6 +278,52 @@ pub fn network_limit(state: &SimState, table: &PairTable, wall_overlap: impl Fn(
         let r_star = state.wall_radius.r_star(p.radius[g]);
         add(g, None, table.get(p.material[g], state.walls[w].material), delta, r_star, 2.0 * r_star);
     }
+    // Bonds and membrane springs: the same weighted bound. A bond's mass-normalised stiffness
+    // A_b acts on its two grains' degrees of freedom only, so xᵀ(Σ A_b)x ≤ Σ_i |x_i|² Σ_{b∋i}
+    // λ_max(A_b): grain i's rows gain λ_max = ω_b² of each of its bonds ([`highest_mode`],
+    // with a prescribed partner infinitely heavy), on translation and rotation alike. A
+    // membrane spring adds k(1/m_a + 1/m_b) to both nodes' translation. A bond's dampers
+    // (explicit, predicted velocity: alone stable for rate·Δt < 1, half a dashpot's 2/c) add
+    // twice their fastest rate to c, so that the damped limit below reduces to 1/Σ rate
+    // without springs (measured on a bonded chain: a min of the two limits instead let
+    // ζ_b = 0.02 fail at 0.98 of it).
+    let mut bonded = vec![0u32; n];
+    if let Some(params) = state.bonds.params {
+        let heavy = |free: bool, x: f64| if free { x } else { f64::INFINITY };
+        for b in &state.bonds.bonds {
+            let (i, j) = (b.i as usize, b.j as usize);
+            let mass = (heavy(free_u(i), p.mass[i]), heavy(free_u(j), p.mass[j]));
+            let inertia = (heavy(free_w(i), p.inertia[i]), heavy(free_w(j), p.inertia[j]));
+            let w2 = highest_mode(&b.reference, &params.material, mass, inertia).powi(2);
+            let rate = if params.damping_ratio > 0.0 {
+                damping_coefficients(&b.reference, &params.material, params.damping_ratio, mass, inertia).fastest_rate(
+                    b.reference.length,
+                    mass,
+                    inertia,
+                )
+            } else {
+                0.0
+            };
+            for g in [i, j] {
+                k_u[g] += w2;
+                k_w[g] += w2;
+                c_u[g] += 2.0 * rate;
+                c_w[g] += 2.0 * rate;
+                bonded[g] += 1;
+            }
+        }
+    }
+    for m in &state.membranes {
+        for s in &m.springs {
+            let (a, b) = (s.a as usize, s.b as usize);
+            let inv = |k: usize| if free_u(k) { 1.0 / p.mass[k] } else { 0.0 };
+            let w2 = m.stiffness * (inv(a) + inv(b));
+            k_u[a] += w2;
+            k_u[b] += w2;
+            bonded[a] += 1;
+            bonded[b] += 1;
+        }
+    }
     let limit = |k: f64, c: f64| 2.0 / ((k + 0.25 * c * c).sqrt() + 0.5 * c);
     let mut best: Option<(f64, usize, &str)> = None;
     for i in 0..n {
@@ -290,7 +336,10 @@ pub fn network_limit(state: &SimState, table: &PairTable, wall_overlap: impl Fn(
             }
         }
     }
-    best.map(|(dt, i, what)| StepLimit { dt, mode: format!("contact network at grain {i} ({what}, {} contacts)", z[i]) })
+    best.map(|(dt, i, what)| {
+        let springs = if bonded[i] > 0 { format!(", {} bonds or membrane springs", bonded[i]) } else { String::new() };
+        StepLimit { dt, mode: format!("contact network at grain {i} ({what}, {} contacts{springs})", z[i]) }
+    })
 }
 
 #[cfg(test)]

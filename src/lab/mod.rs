@@ -5,3 +5,4 @@
 
 pub mod experiment;
 pub mod impact;
+pub mod limits;

@@ -328,3 +328,75 @@ fn the_network_limit_of_one_linear_pair_is_the_pair_s_exact_limit() {
     let limit = sim.network_limit().expect("the pair touches");
     assert!((limit.dt - 1.53158e-5).abs() < 1e-5 * 1.53158e-5, "{} ({})", limit.dt, limit.mode);
 }
+
+/// Grains of the dense confined packing (e) in the tests: z = 5.9 contacts per grain (walls
+/// included), measured and asserted below.
+const LIMIT_GRAINS: usize = 200;
+
+#[test]
+fn each_scheme_stays_bounded_at_its_documented_limit_and_the_guard_stops_it_beyond() {
+    // issue #14 item 2: MODEL.md §8's oscillators, each scheme. The documented limit is the
+    // contact network's estimate (the running bound `Auto` and the step check use), times
+    // `documented_limit` (below 1 only for a contact that opens and closes under the Hertz law).
+    use shearlab::lab::limits::{HORIZON_STEPS, LimitCase, LimitScheme, find_limit, run_at};
+    let mut rows = vec![];
+    for case in LimitCase::ALL {
+        for &scheme in case.schemes() {
+            let row = find_limit(case, scheme, LIMIT_GRAINS, HORIZON_STEPS).unwrap();
+            let (what, e) = (format!("{} {}", case.label(), scheme.label()), &row.estimates);
+            eprintln!(
+                "{what}: fails at {:.3} × {:e} s ({}), {:.3} × undamped, {:.3} × set-up; z = {:.2}",
+                row.failing_ratio,
+                e.limit,
+                e.mode,
+                row.failing_over_undamped(),
+                row.failing_over_setup(),
+                e.contacts_per_grain
+            );
+            // Bounded at the documented limit: the whole horizon, the residual within the
+            // guard's own tolerance at that step fraction (it never stopped the run).
+            let documented = case.documented_limit();
+            let st = case.state(scheme, LIMIT_GRAINS);
+            let at = run_at(&st, documented * e.limit, documented, HORIZON_STEPS).unwrap();
+            assert!(at.failure.is_none(), "{what} at its documented limit {documented}: {:?}", at.failure);
+            assert!(
+                row.stable_ratio >= documented,
+                "{what}: the bracket's last bounded ratio {} lies below {documented}",
+                row.stable_ratio
+            );
+            // Beyond it the guard stops the run, with the step, the grain, the quantity and Δt
+            // over the running critical step in its message.
+            assert!(row.failing_ratio.is_finite(), "{what}: nothing failed up to {}×", shearlab::lab::limits::RATIO_GRID.last().unwrap());
+            let msg = row.failure.clone().unwrap();
+            let t = row.trials.iter().find(|t| t.ratio == row.failing_ratio).unwrap();
+            assert!(t.reported_ratio.is_finite() && t.reported_ratio > 0.0, "{what}: no Δt ratio in {msg}");
+            let ratio = format!("{:.3} × (", t.reported_ratio);
+            assert!(
+                msg.contains("at step ") && msg.contains("particle ") && msg.contains(&ratio),
+                "{what}: {msg} lacks its step, particle or {ratio}"
+            );
+            rows.push(row);
+        }
+    }
+    let find = |c: LimitCase, s: LimitScheme| rows.iter().find(|r| r.case == c && r.scheme == s).unwrap();
+    // (b): the explicit damped step fails below the undamped springs' limit, near its damped
+    // limit √(1+ζ²) − ζ = 0.122 of it at ζ = 4.07 (the bound is exact for one linear pair up
+    // to the tangential terms, so within a factor 2); the implicit one runs to the springs'.
+    let explicit = find(LimitCase::OverDampedPair, LimitScheme::ExplicitDamping);
+    let implicit = find(LimitCase::OverDampedPair, LimitScheme::ImplicitDamping);
+    let zeta: f64 = 100.0 / (2.0 * (0.5 * 1.5e6 * 4.0 / 3.0 * std::f64::consts::PI * 0.08e-3f64.powi(3) * 9.4e7).sqrt());
+    let damped = (1.0 + zeta * zeta).sqrt() - zeta;
+    assert!(
+        explicit.failing_over_undamped() > damped && explicit.failing_over_undamped() < 2.0 * damped,
+        "explicit ζ = {zeta}: {}",
+        explicit.failing_over_undamped()
+    );
+    assert!(implicit.failing_over_undamped() >= 1.0, "implicit: {}", implicit.failing_over_undamped());
+    // (c): the set-up's one-bond mode is no bound for a grain with two bonds (ω² up to twice
+    // one bond's); the network sums them per grain, and a chain's bound is then near tight.
+    let chain = find(LimitCase::BondedChain, LimitScheme::Undamped);
+    assert!(chain.failing_ratio < 1.2, "the chain's bound is loose: fails at {}", chain.failing_ratio);
+    // (e): the packing is the z ≈ 6 case it claims to be.
+    let packing = find(LimitCase::DensePacking, LimitScheme::Undamped);
+    assert!((packing.estimates.contacts_per_grain - 6.0).abs() < 0.5, "z = {}", packing.estimates.contacts_per_grain);
+}
