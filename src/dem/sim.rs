@@ -191,13 +191,13 @@ pub enum SimError {
     )]
     TimeStepAboveCritical { dt: f64, critical: f64, mode: String },
     #[error(
-        "non-finite {quantity} of particle {particle} at step {step} (t = {time:e} s): the integration diverged; the time step {dt:e} s is {} the running critical step", ratio_text(*dt_ratio, critical_mode)
+        "non-finite {quantity} of particle {particle} at step {step} (t = {time:e} s): the integration diverged; the time step {dt:e} s is {}", ratio_text(*dt_ratio, critical_mode)
     )]
     NonFinite { step: u64, time: f64, particle: usize, quantity: &'static str, dt: f64, dt_ratio: f64, critical_mode: String },
     #[error("non-finite {quantity} of wall '{wall}' at step {step} (t = {time:e} s)")]
     NonFiniteWall { step: u64, time: f64, wall: String, quantity: &'static str },
     #[error(
-        "particle {particle} left the domain at step {step} (t = {time:e} s): position ({:e}, {:e}, {:e}) m is outside [{:e}, {:e}] × [{:e}, {:e}] × [{:e}, {:e}] m, speed {speed:e} m/s. It was shot out of the packing: look for a time step too large for the impact speeds (Δt is {} the running critical step), or overlapping grains at the start", position[0], position[1], position[2], lo[0], hi[0], lo[1], hi[1], lo[2], hi[2], ratio_text(*dt_ratio, critical_mode)
+        "particle {particle} left the domain at step {step} (t = {time:e} s): position ({:e}, {:e}, {:e}) m is outside [{:e}, {:e}] × [{:e}, {:e}] × [{:e}, {:e}] m, speed {speed:e} m/s. It was shot out of the packing: look for a time step too large for the impact speeds (Δt is {}), or overlapping grains at the start", position[0], position[1], position[2], lo[0], hi[0], lo[1], hi[1], lo[2], hi[2], ratio_text(*dt_ratio, critical_mode)
     )]
     LeftDomain {
         step: u64,
@@ -211,7 +211,7 @@ pub enum SimError {
         critical_mode: String,
     },
     #[error(
-        "overlap of particle {particle} with {partner} at step {step} (t = {time:e} s): δ = {overlap:e} m is {fraction:.3} of the radius {radius:e} m, beyond {limit} (Hertz holds for small δ/r only). A grain passed into another or into a wall: the time step {dt:e} s ({} the running critical step) is too large for the impact speed, or the scene starts with grains overlapping", ratio_text(*dt_ratio, critical_mode)
+        "overlap of particle {particle} with {partner} at step {step} (t = {time:e} s): δ = {overlap:e} m is {fraction:.3} of the radius {radius:e} m, beyond {limit} (Hertz holds for small δ/r only). A grain passed into another or into a wall: the time step {dt:e} s ({}) is too large for the impact speed, or the scene starts with grains overlapping", ratio_text(*dt_ratio, critical_mode)
     )]
     Overlap {
         step: u64,
@@ -227,7 +227,7 @@ pub enum SimError {
         critical_mode: String,
     },
     #[error(
-        "energy grows without a source at step {step} (t = {time:e} s): the integration created {energy:e} J since step {window_start}, more than {factor:e}× the {supplied:e} J that interval was given; fastest particle {particle}. The time step {dt:e} s, {} the running critical step, is probably above the stable limit", ratio_text(*dt_ratio, critical_mode)
+        "energy grows without a source at step {step} (t = {time:e} s): the integration created {energy:e} J since step {window_start}, more than {factor:e}× the {supplied:e} J that interval was given; fastest particle {particle}. The time step {dt:e} s, {}, is probably above the stable limit", ratio_text(*dt_ratio, critical_mode)
     )]
     EnergyGrowth {
         step: u64,
@@ -243,11 +243,15 @@ pub enum SimError {
     },
 }
 
-/// "1.340 × (normal spring grain–grain …)": how a diverged run's Δt stands to the running
+/// "1.340 × the running critical step (normal spring grain–grain …)": how a diverged run's Δt stands to the running
 /// critical step ([`Simulation::running_critical_step`], evaluated on the state the guard
 /// stopped), or why that ratio is unknown.
 fn ratio_text(dt_ratio: f64, critical_mode: &str) -> String {
-    if dt_ratio.is_finite() { format!("{dt_ratio:.3} × ({critical_mode})") } else { format!("of unknown ratio to ({critical_mode})") }
+    if dt_ratio.is_finite() {
+        format!("{dt_ratio:.3} × the running critical step ({critical_mode})")
+    } else {
+        format!("of unknown ratio to the running critical step ({critical_mode})")
+    }
 }
 
 impl SimError {

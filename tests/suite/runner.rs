@@ -307,11 +307,18 @@ fn failed_run_keeps_its_outputs_and_says_why() {
     assert_eq!(s.status, "failed");
     let err = s.error.clone().unwrap();
     assert!(err.contains("energy grows without a source") && err.contains("particle 1"), "{err}");
+    // Δt over the running critical step, which holds the Rayleigh step 1.29284e-5 s of the
+    // glass grain (2.2743e-5 s is 1.759 × it): the ratio a user rescales the step by.
+    assert!(err.contains("1.759 × the running critical step (Rayleigh wave step)"), "{err}");
     assert!(s.steps < 1000, "the guard took {} steps", s.steps);
     // Every row up to the failing step is there, the last one at that step.
     let series = std::fs::read_to_string(out.join("timeseries.csv")).unwrap();
     assert_eq!(series.lines().count() - 1, s.steps as usize + 1);
     assert!(series.lines().last().unwrap().split(',').nth(1) == Some(&s.steps.to_string()));
+    // No row carries what the diverging step produced: every value of every row is finite.
+    for line in series.lines().skip(1) {
+        assert!(line.split(',').all(|v| v.parse::<f64>().is_ok_and(f64::is_finite)), "a corrupted row: {line}");
+    }
     assert!(out.join("trace.csv").is_file());
     let back: RunSummary = serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
     assert_eq!(back.status, "failed");

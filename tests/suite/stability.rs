@@ -370,7 +370,7 @@ fn each_scheme_stays_bounded_at_its_documented_limit_and_the_guard_stops_it_beyo
             let msg = row.failure.clone().unwrap();
             let t = row.trials.iter().find(|t| t.ratio == row.failing_ratio).unwrap();
             assert!(t.reported_ratio.is_finite() && t.reported_ratio > 0.0, "{what}: no Δt ratio in {msg}");
-            let ratio = format!("{:.3} × (", t.reported_ratio);
+            let ratio = format!("{:.3} × the running critical step (", t.reported_ratio);
             assert!(
                 msg.contains("at step ") && msg.contains("particle ") && msg.contains(&ratio),
                 "{what}: {msg} lacks its step, particle or {ratio}"
