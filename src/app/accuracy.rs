@@ -316,7 +316,8 @@ pub fn write_limits_suite(out: &Path, rows: &[crate::lab::limits::LimitRow]) -> 
     let series = rows
         .iter()
         .map(|r| {
-            let mut t: Vec<_> = r.trials.iter().collect();
+            // In ratio order, up to the first failure (the cliff).
+            let mut t: Vec<_> = r.trials.iter().filter(|t| !(t.ratio > r.failing_ratio)).collect();
             t.sort_by(|a, b| a.ratio.total_cmp(&b.ratio));
             Series {
                 label: format!("{} {}: fails at {:.3}×", r.case.label(), r.scheme.label(), r.failing_ratio),

@@ -295,8 +295,12 @@ pub fn network_limit(state: &SimState, table: &PairTable, wall_overlap: impl Fn(
             let mass = (heavy(free_u(i), p.mass[i]), heavy(free_u(j), p.mass[j]));
             let inertia = (heavy(free_w(i), p.inertia[i]), heavy(free_w(j), p.inertia[j]));
             let w2 = highest_mode(&b.reference, &params.material, mass, inertia).powi(2);
+            // The law's dampers come from the grains' own masses (a prescribed partner's
+            // infinite one would make m* = ∞/∞); the rate they give is felt against the
+            // partner as it moves: not at all when prescribed.
             let rate = if params.damping_ratio > 0.0 {
-                damping_coefficients(&b.reference, &params.material, params.damping_ratio, mass, inertia).fastest_rate(
+                let own = ((p.mass[i], p.mass[j]), (p.inertia[i], p.inertia[j]));
+                damping_coefficients(&b.reference, &params.material, params.damping_ratio, own.0, own.1).fastest_rate(
                     b.reference.length,
                     mass,
                     inertia,

@@ -22,7 +22,18 @@ const FONT_BYTES: &[u8] = include_bytes!("../../assets/fonts/DejaVuSans.ttf");
 const FAMILY: &str = "sans-serif";
 
 /// Red, blue, green, orange, purple, black; cycled when a chart has more series.
-const PALETTE: [[u8; 3]; 6] = [[214, 39, 40], [31, 90, 180], [44, 160, 44], [255, 127, 14], [148, 103, 189], [0, 0, 0]];
+const PALETTE: [[u8; 3]; 10] = [
+    [214, 39, 40],
+    [31, 90, 180],
+    [44, 160, 44],
+    [255, 127, 14],
+    [148, 103, 189],
+    [0, 0, 0],
+    [140, 86, 75],
+    [227, 119, 194],
+    [23, 190, 207],
+    [188, 189, 34],
+];
 const GRID: [u8; 3] = [222, 222, 222];
 const LEGEND_EDGE: [u8; 3] = [120, 120, 120];
 /// Below this the labels leave no room for data; above it the pixel buffer gets unreasonable.

@@ -400,3 +400,23 @@ fn each_scheme_stays_bounded_at_its_documented_limit_and_the_guard_stops_it_beyo
     let packing = find(LimitCase::DensePacking, LimitScheme::Undamped);
     assert!((packing.estimates.contacts_per_grain - 6.0).abs() < 0.5, "z = {}", packing.estimates.contacts_per_grain);
 }
+
+#[test]
+fn a_bond_to_a_prescribed_grain_keeps_the_network_limit_finite_and_below_the_one_bond_mode() {
+    // A chain bonded to a held grain (a loading layer, a clamped row), with bond dampers: the
+    // held grain is infinitely heavy in the bound. Its m* once came out ∞/∞ = NaN, the NaN
+    // limit won the grain loop, and the running check fell back on the set-up's one-bond
+    // mode (uniaxial_compression_small: running minimum = the set-up bond limit exactly).
+    use shearlab::dem::particles::Motion;
+    use shearlab::lab::limits::{LimitCase, LimitScheme};
+    let mut st = LimitCase::BondedChain.state(LimitScheme::ExplicitDamping, 0);
+    st.particles.motion[0] = Motion::FIXED;
+    let mut sim = Simulation::new(st, 1).unwrap();
+    sim.run_steps(1).unwrap();
+    let network = sim.network_limit().expect("bonds give a limit");
+    let bond = sim.critical_time_step().springs.into_iter().find(|l| l.mode.contains("bond")).expect("a bond mode");
+    eprintln!("network {:e} s ({}); one-bond set-up {:e} s", network.dt, network.mode, bond.dt);
+    assert!(network.dt.is_finite() && network.dt > 0.0, "{network:?}");
+    // Two bonds on each inner grain: the per-grain sum is stricter than one bond's mode.
+    assert!(network.dt < bond.dt, "network {:e} s not below the one-bond {:e} s", network.dt, bond.dt);
+}
