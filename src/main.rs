@@ -316,6 +316,9 @@ enum AccuracySuite {
     /// membrane springs and a dense confined packing, each scheme run up to where the guard
     /// stops it.
     Limits,
+    /// Verlet skin: the cost per step of each skin on the dense confined packing, and a check
+    /// that the result does not change.
+    Skin,
 }
 
 #[derive(Subcommand)]
@@ -587,6 +590,23 @@ fn run(cli: Cli) -> Result<()> {
             let files =
                 shearlab::app::accuracy::write_limits_suite(&out, &rows).with_context(|| format!("writing into {}", out.display()))?;
             println!("wrote {} into {}", files.join(", "), out.display());
+            Ok(())
+        }
+        Command::Accuracy { suite: AccuracySuite::Skin, out, grains } => {
+            use shearlab::app::accuracy::{skin_suite, write_skin_suite};
+            let rows = skin_suite(grains, 2000).map_err(anyhow::Error::msg)?;
+            println!("{:>8} {:>9} {:>11} {:>13} {:>15}  same result", "skin/r0", "rebuilds", "candidates", "s per step", "neighbour s");
+            for r in &rows {
+                println!(
+                    "{:>8} {:>9} {:>11} {:>13.3e} {:>15.3e}  {}",
+                    r.skin_over_radius, r.rebuilds, r.candidates, r.seconds_per_step, r.neighbour_seconds_per_step, r.same_result
+                );
+            }
+            let files = write_skin_suite(&out, &rows).with_context(|| format!("writing into {}", out.display()))?;
+            println!("wrote {} into {}", files.join(", "), out.display());
+            if rows.iter().any(|r| !r.same_result) {
+                anyhow::bail!("a skin changed the result: see {}", out.join("accuracy_skin.csv").display());
+            }
             Ok(())
         }
         Command::Import { what: ImportCommand::Lammps { atoms, pairs, scene, out } } => {

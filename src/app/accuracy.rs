@@ -336,3 +336,100 @@ pub fn write_limits_suite(out: &Path, rows: &[crate::lab::limits::LimitRow]) -> 
     chart.write_png(&out.join("accuracy_limits.png")).map_err(to_io)?;
     Ok(vec!["accuracy_limits.csv".into(), "accuracy_limits_trials.csv".into(), "accuracy_limits.png".into()])
 }
+
+/// Verlet skins of the skin suite, in mean grain radii r₀.
+pub const SKINS: [f64; 6] = [0.02, 0.05, 0.1, 0.2, 0.5, 1.0];
+
+/// One skin of the skin suite: what it costs, and whether it changed the result.
+#[derive(Debug, Clone, Serialize)]
+pub struct SkinRow {
+    /// Skin over the mean radius r₀, and in metres.
+    pub skin_over_radius: f64,
+    pub skin: f64,
+    pub steps: u64,
+    pub rebuilds: u64,
+    /// Candidate grain pairs at the end (touching or not).
+    pub candidates: usize,
+    /// Wall seconds per step: all of it, and the neighbour search's share.
+    pub seconds_per_step: f64,
+    pub neighbour_seconds_per_step: f64,
+    /// Whether the final positions, velocities and spins equal the first skin's bit for bit.
+    pub same_result: bool,
+}
+
+/// The skin suite: the limits suite's dense confined packing ([`crate::lab::limits`], case
+/// (e), e = 0.5) of `grains` grains, stepped `steps` times at half its network limit for every
+/// skin of [`SKINS`]. The skin decides which pairs are candidates, never which touch, so the
+/// result must not change: only the cost may.
+pub fn skin_suite(grains: usize, steps: u64) -> Result<Vec<SkinRow>, String> {
+    use crate::lab::limits::{LimitCase, LimitScheme, estimates};
+    let (case, scheme) = (LimitCase::DensePacking, LimitScheme::ExplicitDamping);
+    let mut st = case.state(scheme, grains);
+    st.dt = 0.5 * estimates(case, scheme, grains)?.limit;
+    let r0 = st.particles.radius.iter().sum::<f64>() / st.particles.len() as f64;
+    let mut rows: Vec<SkinRow> = vec![];
+    let mut first: Option<SimState> = None;
+    for k in SKINS {
+        let mut s = st.clone();
+        s.skin = k * r0;
+        let started = Instant::now();
+        let mut sim = Simulation::new(s, 1).map_err(|e| e.to_string())?;
+        sim.run_steps(steps).map_err(|e| e.to_string())?;
+        let seconds = started.elapsed().as_secs_f64();
+        let end = &sim.state.particles;
+        let same_result = first.as_ref().is_none_or(|f| {
+            f.particles.position == end.position
+                && f.particles.velocity == end.velocity
+                && f.particles.angular_velocity == end.angular_velocity
+        });
+        rows.push(SkinRow {
+            skin_over_radius: k,
+            skin: k * r0,
+            steps,
+            rebuilds: sim.stats().rebuilds,
+            candidates: sim.state.pairs.len(),
+            seconds_per_step: seconds / steps as f64,
+            neighbour_seconds_per_step: sim.stats().neighbour_seconds / steps as f64,
+            same_result,
+        });
+        if first.is_none() {
+            first = Some(sim.state.clone());
+        }
+    }
+    Ok(rows)
+}
+
+/// Writes `accuracy_skin.csv` and `accuracy_skin.png` (seconds per step, whole and the
+/// neighbour search's, against the skin) into `out`, atomically; returns the names.
+pub fn write_skin_suite(out: &Path, rows: &[SkinRow]) -> std::io::Result<Vec<String>> {
+    std::fs::create_dir_all(out)?;
+    let mut csv =
+        String::from("skin_over_radius,skin_m,steps,rebuilds,candidates,seconds_per_step,neighbour_seconds_per_step,same_result\n");
+    for r in rows {
+        csv += &format!(
+            "{},{},{},{},{},{},{},{}\n",
+            r.skin_over_radius, r.skin, r.steps, r.rebuilds, r.candidates, r.seconds_per_step, r.neighbour_seconds_per_step, r.same_result
+        );
+    }
+    write_atomic(&out.join("accuracy_skin.csv"), csv.as_bytes())?;
+    let lg = |x: f64| if x > 0.0 { x.log10() } else { f64::NAN };
+    let chart = Chart {
+        title: "Verlet skin: cost per step (the result is the same at every skin)".into(),
+        x_label: "log10 skin / mean radius".into(),
+        y_label: "log10 wall seconds per step".into(),
+        series: vec![
+            Series {
+                label: "whole step".into(),
+                points: rows.iter().map(|r| (lg(r.skin_over_radius), lg(r.seconds_per_step))).collect(),
+                dashed: false,
+            },
+            Series {
+                label: "neighbour search".into(),
+                points: rows.iter().map(|r| (lg(r.skin_over_radius), lg(r.neighbour_seconds_per_step))).collect(),
+                dashed: true,
+            },
+        ],
+    };
+    chart.write_png(&out.join("accuracy_skin.png")).map_err(|e| std::io::Error::other(e.to_string()))?;
+    Ok(vec!["accuracy_skin.csv".into(), "accuracy_skin.png".into()])
+}

@@ -60,3 +60,22 @@ fn impact_sweep_converges_at_second_order_and_fails_beyond_the_limit() {
     assert_eq!(csv.lines().count(), rows.len() + 1);
     assert!(csv.lines().skip(1).all(|l| l.split(',').count() == 11), "{csv}");
 }
+
+#[test]
+fn the_verlet_skin_changes_the_cost_not_the_result() {
+    // issue #14: the skin decides which pairs are candidates, never which touch, so the dense
+    // confined packing (z ≈ 6, e = 0.5, half its network limit) ends bit for bit the same at
+    // every skin from 0.02 to 1 r₀; a larger skin rebuilds less often over more candidates.
+    let rows = shearlab::app::accuracy::skin_suite(200, 1000).unwrap();
+    for r in &rows {
+        eprintln!(
+            "skin {} r0: {} rebuilds, {} candidates, {:.3e} s/step",
+            r.skin_over_radius, r.rebuilds, r.candidates, r.seconds_per_step
+        );
+        assert!(r.same_result, "skin {} r0 changed the result", r.skin_over_radius);
+    }
+    for w in rows.windows(2) {
+        assert!(w[1].rebuilds <= w[0].rebuilds && w[1].candidates >= w[0].candidates, "{:?} then {:?}", w[0], w[1]);
+    }
+    assert!(rows[0].rebuilds > 2 * rows.last().unwrap().rebuilds, "the thin skin must rebuild more: {rows:?}");
+}
