@@ -271,6 +271,11 @@ impl SimError {
         self
     }
 
+    /// The guard's non-finite error (its Δt ratio is stamped by [`Simulation::step`]).
+    fn non_finite(step: u64, time: f64, particle: usize, quantity: &'static str, dt: f64) -> Self {
+        SimError::NonFinite { step, time, particle, quantity, dt, dt_ratio: f64::NAN, critical_mode: String::new() }
+    }
+
     /// Δt over the running critical step when the guard stopped the run (NaN for other
     /// errors, or where no limit could be evaluated).
     pub fn dt_ratio(&self) -> f64 {
@@ -1244,15 +1249,7 @@ impl Simulation {
             }
             for (quantity, v) in [("position", x), ("velocity", &p.velocity[i]), ("angular velocity", &p.angular_velocity[i])] {
                 if !finite(v) {
-                    return Err(SimError::NonFinite {
-                        step,
-                        time,
-                        particle: i,
-                        quantity,
-                        dt: st.dt,
-                        dt_ratio: f64::NAN,
-                        critical_mode: String::new(),
-                    });
+                    return Err(SimError::non_finite(step, time, i, quantity, st.dt));
                 }
             }
             return Err(SimError::LeftDomain {
@@ -1269,15 +1266,7 @@ impl Simulation {
         }
         if let Some(i) = p.velocity.iter().zip(&p.angular_velocity).position(|(v, w)| !(finite(v) && finite(w))) {
             let quantity = if finite(&p.velocity[i]) { "angular velocity" } else { "velocity" };
-            return Err(SimError::NonFinite {
-                step,
-                time,
-                particle: i,
-                quantity,
-                dt: st.dt,
-                dt_ratio: f64::NAN,
-                critical_mode: String::new(),
-            });
+            return Err(SimError::non_finite(step, time, i, quantity, st.dt));
         }
         Ok(())
     }
@@ -1781,26 +1770,10 @@ impl Simulation {
             ];
             for (quantity, values) in fields {
                 if let Some(particle) = values.iter().position(|v| !finite(v)) {
-                    return Err(SimError::NonFinite {
-                        step: st.step,
-                        time: st.time,
-                        particle,
-                        quantity,
-                        dt: st.dt,
-                        dt_ratio: f64::NAN,
-                        critical_mode: String::new(),
-                    });
+                    return Err(SimError::non_finite(st.step, st.time, particle, quantity, st.dt));
                 }
             }
-            return Err(SimError::NonFinite {
-                step: st.step,
-                time: st.time,
-                particle: 0,
-                quantity: "contact energy",
-                dt: st.dt,
-                dt_ratio: f64::NAN,
-                critical_mode: String::new(),
-            });
+            return Err(SimError::non_finite(st.step, st.time, 0, "contact energy", st.dt));
         }
         let d = self.ws.deepest;
         if d.fraction > MAX_OVERLAP_FRACTION {
