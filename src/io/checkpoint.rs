@@ -56,6 +56,10 @@ pub struct OutputsCheckpoint {
     pub critical: CriticalStep,
     pub running_min: Option<StepLimit>,
     pub time_step_warning: Option<String>,
+    /// The largest Δt / running critical step met so far and its step (absent in older
+    /// checkpoints: then counted from the resume on).
+    #[serde(default)]
+    pub largest_ratio: Option<(f64, u64)>,
     pub wall_names: Vec<String>,
     pub extra: Vec<String>,
 }

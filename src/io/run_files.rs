@@ -315,6 +315,10 @@ pub struct RunSummary {
     /// step that confinement or coordination overtook), with both values.
     #[serde(default)]
     pub time_step_warning: Option<String>,
+    /// The largest Δt over the running critical step met at an output row, and the step of
+    /// that row: where `time_step_warning` gives the first crossing, this is the worst one.
+    #[serde(default)]
+    pub largest_dt_ratio: Option<(f64, u64)>,
     /// Which optional systems ran, and why ([`Simulation::system_choices`]).
     #[serde(default)]
     pub systems: Vec<SystemChoice>,
@@ -338,6 +342,8 @@ pub struct RunOutputs {
     /// The smallest running critical step so far, and the first time the step exceeded it.
     running_min: Option<StepLimit>,
     time_step_warning: Option<String>,
+    /// The largest Δt / running critical step so far and its step.
+    largest_ratio: Option<(f64, u64)>,
     wall_names: Vec<String>,
     /// Files other writers (the experiment) put into the run directory.
     extra: Vec<String>,
@@ -396,6 +402,7 @@ impl RunOutputs {
             critical: sim.critical_time_step(),
             running_min: None,
             time_step_warning: None,
+            largest_ratio: None,
             wall_names: sim.state.walls.iter().map(|w| w.name.clone()).collect(),
             extra: vec![],
         })
@@ -414,6 +421,7 @@ impl RunOutputs {
             critical: self.critical.clone(),
             running_min: self.running_min.clone(),
             time_step_warning: self.time_step_warning.clone(),
+            largest_ratio: self.largest_ratio,
             wall_names: self.wall_names.clone(),
             extra: self.extra.clone(),
         })
@@ -448,6 +456,7 @@ impl RunOutputs {
             critical: c.critical,
             running_min: c.running_min,
             time_step_warning: c.time_step_warning,
+            largest_ratio: c.largest_ratio,
             wall_names: c.wall_names,
             extra: c.extra,
         })
@@ -469,6 +478,10 @@ impl RunOutputs {
         if let Some(l) = &limit {
             if self.running_min.as_ref().is_none_or(|m| l.dt < m.dt) {
                 self.running_min = Some(l.clone());
+            }
+            let ratio = st.dt / l.dt;
+            if self.largest_ratio.is_none_or(|(r, _)| ratio > r) {
+                self.largest_ratio = Some((ratio, st.step));
             }
             if st.dt > l.dt && self.time_step_warning.is_none() && !st.allow_above_critical {
                 let w = format!(
@@ -614,6 +627,7 @@ impl RunOutputs {
             running_critical_dt_min: self.running_min.as_ref().map(|l| l.dt),
             running_critical_mode: self.running_min.map(|l| l.mode),
             time_step_warning: self.time_step_warning,
+            largest_dt_ratio: self.largest_ratio,
             systems,
             dashpot_sweeps_per_step: if st.step > 0 { stats.dashpot_sweeps as f64 / st.step as f64 } else { 0.0 },
             status: if interrupted {

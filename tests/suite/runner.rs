@@ -586,8 +586,16 @@ fn a_fixed_step_beyond_the_running_critical_step_is_reported() {
     let (_, s) = dense_box_with_step("time_step: FractionOfCritical(0.5)", "fixed-step-warning");
     let w = s.time_step_warning.expect("reported");
     assert!(w.contains("exceeds the running critical step") && w.contains("contact network at grain"), "{w}");
+    // The worst row, not only the first: with a fixed Δt it is the row of the smallest
+    // running limit, Δt / running_critical_dt_min.
+    let (worst, at) = s.largest_dt_ratio.expect("rows were written");
+    let dt = s.dt;
+    eprintln!("largest Δt / running critical step {worst:.3} at step {at}");
+    assert!(worst > 1.0 && (worst / (dt / s.running_critical_dt_min.unwrap()) - 1.0).abs() < 1e-12, "largest ratio {worst}");
     let (_, ok) = dense_box_with_step("time_step: FractionOfCritical(0.1)", "fixed-step-fine");
     assert!(ok.time_step_warning.is_none(), "{:?}", ok.time_step_warning);
+    let (fine, _) = ok.largest_dt_ratio.unwrap();
+    assert!(fine < 1.0, "0.1 of the set-up estimate is within the running limit: {fine}");
 }
 
 fn shearlab(args: &[&str], out: &Path) -> std::process::Output {
