@@ -204,6 +204,11 @@ pub fn impact_suite(steps: &[f64]) -> Result<Vec<ImpactRow>, String> {
     Ok(rows)
 }
 
+/// A chart that could not be drawn, as the I/O error the suites' writers return.
+fn chart_io(e: crate::io::chart::ChartError) -> std::io::Error {
+    std::io::Error::other(e.to_string())
+}
+
 /// Writes `accuracy_impact.csv` and the charts `accuracy_impact_cost.png` (peak-force error
 /// against wall time per impact) and `accuracy_impact_step.png` (every error against the steps
 /// per contact) into `out`, atomically; returns the file names.
@@ -257,9 +262,8 @@ pub fn write_impact_suite(out: &Path, rows: &[ImpactRow]) -> std::io::Result<Vec
         y_label: "log10 relative error (solid: duration; dashed: rebound)".into(),
         series: by_step,
     };
-    let to_io = |e: crate::io::chart::ChartError| std::io::Error::other(e.to_string());
-    cost.write_png(&out.join("accuracy_impact_cost.png")).map_err(to_io)?;
-    step.write_png(&out.join("accuracy_impact_step.png")).map_err(to_io)?;
+    cost.write_png(&out.join("accuracy_impact_cost.png")).map_err(chart_io)?;
+    step.write_png(&out.join("accuracy_impact_step.png")).map_err(chart_io)?;
     Ok(vec!["accuracy_impact.csv".into(), "accuracy_impact_cost.png".into(), "accuracy_impact_step.png".into()])
 }
 
@@ -332,8 +336,7 @@ pub fn write_limits_suite(out: &Path, rows: &[crate::lab::limits::LimitRow]) -> 
         y_label: "log10 largest |residual| / energy supplied".into(),
         series,
     };
-    let to_io = |e: crate::io::chart::ChartError| std::io::Error::other(e.to_string());
-    chart.write_png(&out.join("accuracy_limits.png")).map_err(to_io)?;
+    chart.write_png(&out.join("accuracy_limits.png")).map_err(chart_io)?;
     Ok(vec!["accuracy_limits.csv".into(), "accuracy_limits_trials.csv".into(), "accuracy_limits.png".into()])
 }
 
@@ -365,7 +368,7 @@ pub fn skin_suite(grains: usize, steps: u64) -> Result<Vec<SkinRow>, String> {
     use crate::lab::limits::{LimitCase, LimitScheme, estimates};
     let (case, scheme) = (LimitCase::DensePacking, LimitScheme::ExplicitDamping);
     let mut st = case.state(scheme, grains);
-    st.dt = 0.5 * estimates(case, scheme, grains)?.limit;
+    st.dt = 0.5 * estimates(&st)?.limit;
     let r0 = st.particles.radius.iter().sum::<f64>() / st.particles.len() as f64;
     let mut rows: Vec<SkinRow> = vec![];
     let mut first: Option<SimState> = None;
@@ -430,6 +433,6 @@ pub fn write_skin_suite(out: &Path, rows: &[SkinRow]) -> std::io::Result<Vec<Str
             },
         ],
     };
-    chart.write_png(&out.join("accuracy_skin.png")).map_err(|e| std::io::Error::other(e.to_string()))?;
+    chart.write_png(&out.join("accuracy_skin.png")).map_err(chart_io)?;
     Ok(vec!["accuracy_skin.csv".into(), "accuracy_skin.png".into()])
 }

@@ -255,20 +255,15 @@ fn ratio_text(dt_ratio: f64, critical_mode: &str) -> String {
 }
 
 impl SimError {
-    /// Stamps a guard's error with Δt over the running critical step (`ratio`) and that step's
-    /// mode; other errors pass unchanged.
-    fn with_step_ratio(mut self, ratio: f64, mode: &str) -> Self {
-        match &mut self {
+    /// The Δt-ratio fields of a guard's error (none for other errors).
+    fn step_ratio_slot(&mut self) -> Option<(&mut f64, &mut String)> {
+        match self {
             SimError::NonFinite { dt_ratio, critical_mode, .. }
             | SimError::LeftDomain { dt_ratio, critical_mode, .. }
             | SimError::Overlap { dt_ratio, critical_mode, .. }
-            | SimError::EnergyGrowth { dt_ratio, critical_mode, .. } => {
-                *dt_ratio = ratio;
-                *critical_mode = mode.to_string();
-            }
-            _ => {}
+            | SimError::EnergyGrowth { dt_ratio, critical_mode, .. } => Some((dt_ratio, critical_mode)),
+            _ => None,
         }
-        self
     }
 
     /// The guard's non-finite error (its Δt ratio is stamped by [`Simulation::step`]).
@@ -1182,16 +1177,14 @@ impl Simulation {
 
     /// A guard's error with Δt over the running critical step of the state it stopped: what a
     /// user needs to choose the next step. Evaluated once, on the error path.
-    fn stamp_step_ratio(&self, e: SimError) -> SimError {
-        if matches!(e, SimError::NonFinite { .. } | SimError::LeftDomain { .. } | SimError::Overlap { .. } | SimError::EnergyGrowth { .. })
-        {
-            match self.running_critical_step() {
-                Some(limit) if limit.dt > 0.0 => e.with_step_ratio(self.state.dt / limit.dt, &limit.mode),
-                _ => e.with_step_ratio(f64::NAN, "no spring limit"),
-            }
-        } else {
-            e
+    fn stamp_step_ratio(&self, mut e: SimError) -> SimError {
+        if let Some((ratio, mode)) = e.step_ratio_slot() {
+            (*ratio, *mode) = match self.running_critical_step() {
+                Some(limit) if limit.dt > 0.0 => (self.state.dt / limit.dt, limit.mode),
+                _ => (f64::NAN, "no spring limit".into()),
+            };
         }
+        e
     }
 
     fn advance(&mut self) -> Result<(), SimError> {

@@ -114,18 +114,26 @@ impl LimitCase {
         let mut st = match self {
             LimitCase::HertzPair => hertz_pair(),
             LimitCase::OverDampedPair => over_damped_pair(),
-            LimitCase::BondedChain => bonded_chain(scheme),
+            LimitCase::BondedChain => bonded_chain(),
             LimitCase::Membrane => membrane_sheet(),
-            LimitCase::DensePacking => dense_packing(grains, scheme),
+            LimitCase::DensePacking => dense_packing(grains),
         };
         if scheme == LimitScheme::Undamped {
-            for m in &mut st.materials {
-                m.normal_damping = NormalDamping::None;
-            }
+            without_damping(&mut st);
         }
         st.normal_dashpot = if scheme == LimitScheme::ImplicitDamping { DashpotScheme::Implicit } else { DashpotScheme::Explicit };
         st.allow_above_critical = true;
         st
+    }
+}
+
+/// No normal dashpots and no bond dampers: the springs alone.
+fn without_damping(st: &mut SimState) {
+    for m in &mut st.materials {
+        m.normal_damping = NormalDamping::None;
+    }
+    if let Some(params) = &mut st.bonds.params {
+        params.damping_ratio = 0.0;
     }
 }
 
@@ -189,7 +197,7 @@ fn over_damped_pair() -> SimState {
     st
 }
 
-fn bonded_chain(scheme: LimitScheme) -> SimState {
+fn bonded_chain() -> SimState {
     let r = 0.2e-3;
     let mat = Material { normal_damping: NormalDamping::None, ..table_5_1_grain() };
     let density = mat.density;
@@ -198,9 +206,8 @@ fn bonded_chain(scheme: LimitScheme) -> SimState {
     for k in 0..6 {
         st.particles.push(Vector3::new(k as f64 * 2.02 * r, 0.0, 0.0), r, density, 0);
     }
-    let damping_ratio = if scheme == LimitScheme::ExplicitDamping { 0.02 } else { 0.0 };
     let pairs: Vec<(usize, usize)> = (0..5).map(|k| (k, k + 1)).collect();
-    let params = BondParams { material: BondMaterial::table_5_1(), damping_ratio };
+    let params = BondParams { material: BondMaterial::table_5_1(), damping_ratio: 0.02 };
     st.bonds.create_listed(&st.particles, params, &pairs, 0.0);
     stir(&mut st, 1e-3, 1e-3 / r);
     st
@@ -239,10 +246,10 @@ fn stir(st: &mut SimState, speed: f64, spin: f64) {
 /// packing from 4.4 to about 6 (measured by [`contacts_per_grain`] in the suite's rows).
 pub const PACKING_INFLATION: f64 = 1.012;
 
-fn dense_packing(grains: usize, scheme: LimitScheme) -> SimState {
+fn dense_packing(grains: usize) -> SimState {
     let r0 = 0.15e-3;
     let mat = Material {
-        normal_damping: if scheme == LimitScheme::Undamped { NormalDamping::None } else { NormalDamping::Restitution(0.5) },
+        normal_damping: NormalDamping::Restitution(0.5),
         tangential_stiffness: TangentialStiffness::Mindlin,
         static_friction: 0.5,
         dynamic_friction: 0.5,
@@ -273,8 +280,8 @@ pub struct Estimates {
     /// The reference limit and its mode.
     pub limit: f64,
     pub mode: String,
-    /// The same case's undamped springs' limit (the reference with the normal dashpots solved
-    /// implicitly, and no bond damping).
+    /// The same case's undamped springs' limit (the reference without its normal dashpots and
+    /// bond dampers).
     pub undamped: f64,
     /// The running critical step at the start (`Auto`'s and the step check's).
     pub running: f64,
@@ -289,19 +296,21 @@ fn network(sim: &Simulation) -> Result<(f64, String), String> {
     sim.network_limit().map(|l| (l.dt, l.mode)).ok_or_else(|| "nothing touches, is bonded or held by a spring".to_string())
 }
 
-/// The estimates of `case` under `scheme`.
-pub fn estimates(case: LimitCase, scheme: LimitScheme, grains: usize) -> Result<Estimates, String> {
+/// The estimates of a case's state `st` ([`LimitCase::state`]).
+pub fn estimates(st: &SimState) -> Result<Estimates, String> {
     // One step at the placeholder Δt builds the neighbour lists the network limit reads.
-    let mut probe = Simulation::new(case.state(scheme, grains), 1).map_err(|e| e.to_string())?;
-    probe.run_steps(1).map_err(|e| e.to_string())?;
-    let (limit, mode) = network(&probe)?;
-    let mut springs = case.state(if case == LimitCase::BondedChain { LimitScheme::Undamped } else { scheme }, grains);
-    springs.normal_dashpot = DashpotScheme::Implicit;
-    let mut spring_probe = Simulation::new(springs, 1).map_err(|e| e.to_string())?;
-    spring_probe.run_steps(1).map_err(|e| e.to_string())?;
-    let (undamped, _) = network(&spring_probe)?;
-    let running = probe.running_critical_step().map_or(f64::NAN, |l| l.dt);
-    let setup = probe.critical_time_step().springs.into_iter().next().unwrap_or(StepLimit { dt: f64::NAN, mode: "none".into() });
+    let probe = |st: SimState| -> Result<Simulation, String> {
+        let mut sim = Simulation::new(st, 1).map_err(|e| e.to_string())?;
+        sim.run_steps(1).map_err(|e| e.to_string())?;
+        Ok(sim)
+    };
+    let damped = probe(st.clone())?;
+    let (limit, mode) = network(&damped)?;
+    let mut springs = st.clone();
+    without_damping(&mut springs);
+    let (undamped, _) = network(&probe(springs)?)?;
+    let running = damped.running_critical_step().map_or(f64::NAN, |l| l.dt);
+    let setup = damped.critical_time_step().springs.into_iter().next().unwrap_or(StepLimit { dt: f64::NAN, mode: "none".into() });
     Ok(Estimates {
         limit,
         mode,
@@ -309,7 +318,7 @@ pub fn estimates(case: LimitCase, scheme: LimitScheme, grains: usize) -> Result<
         running,
         setup: setup.dt,
         setup_mode: setup.mode,
-        contacts_per_grain: contacts_per_grain(&probe),
+        contacts_per_grain: contacts_per_grain(&damped),
     })
 }
 
@@ -387,8 +396,8 @@ impl LimitRow {
 
 /// Brackets and bisects the first failing ratio of `case` under `scheme`.
 pub fn find_limit(case: LimitCase, scheme: LimitScheme, grains: usize, steps: u64) -> Result<LimitRow, String> {
-    let estimates = estimates(case, scheme, grains)?;
     let st = case.state(scheme, grains);
+    let estimates = estimates(&st)?;
     let mut trials = vec![];
     let trial = |ratio: f64, trials: &mut Vec<Trial>| -> Result<bool, String> {
         let t = run_at(&st, ratio * estimates.limit, ratio, steps)?;
