@@ -189,7 +189,9 @@ enum Command {
     /// Speed against accuracy: errors and cost of each time step and contact method on the
     /// Chung & Ooi test-1 impact (`--suite impact`: OUT/accuracy_impact.csv and two charts), or
     /// the Δt at which each scheme fails on MODEL.md §8's oscillators (`--suite limits`:
-    /// OUT/accuracy_limits.csv, the trials and a chart).
+    /// OUT/accuracy_limits.csv, the trials and a chart), or the loading protocol of the reduced
+    /// biaxial test against its converged run (`--suite biaxial`: OUT/accuracy_biaxial.csv, the
+    /// curves and two charts).
     Accuracy {
         #[arg(long, value_enum, default_value_t = AccuracySuite::Impact)]
         suite: AccuracySuite,
@@ -198,6 +200,9 @@ enum Command {
         /// Grains of the dense confined packing of the limits suite.
         #[arg(long, default_value_t = 1000)]
         grains: usize,
+        /// The scene of the biaxial suite (any scene with a Load stage).
+        #[arg(long, default_value = "scenes/biaxial_unbonded_small.ron")]
+        scene: PathBuf,
     },
     /// Throughput benchmark: particle-steps per second of a dense packing.
     Bench {
@@ -319,6 +324,9 @@ enum AccuracySuite {
     /// Verlet skin: the cost per step of each skin on the dense confined packing, and a check
     /// that the result does not change.
     Skin,
+    /// Loading protocol: time step, strain rate and mass scaling of the reduced biaxial test,
+    /// each loading the same prepared specimen, against the converged run (about 15 minutes).
+    Biaxial,
 }
 
 #[derive(Subcommand)]
@@ -562,7 +570,7 @@ fn run(cli: Cli) -> Result<()> {
             println!("wrote {} into {}", files.join(", "), out.display());
             Ok(())
         }
-        Command::Accuracy { suite: AccuracySuite::Limits, out, grains } => {
+        Command::Accuracy { suite: AccuracySuite::Limits, out, grains, .. } => {
             use shearlab::lab::limits::{HORIZON_STEPS, limits_suite};
             let rows = limits_suite(grains, HORIZON_STEPS).map_err(anyhow::Error::msg)?;
             println!(
@@ -592,7 +600,46 @@ fn run(cli: Cli) -> Result<()> {
             println!("wrote {} into {}", files.join(", "), out.display());
             Ok(())
         }
-        Command::Accuracy { suite: AccuracySuite::Skin, out, grains } => {
+        Command::Accuracy { suite: AccuracySuite::Biaxial, out, scene, .. } => {
+            use shearlab::app::accuracy_biaxial::{biaxial_suite, errors, protocols, write_biaxial_suite};
+            let scene = shearlab::io::scene::Scene::load(&scene)?;
+            let started = std::time::Instant::now();
+            let suite = biaxial_suite(&scene, &protocols(), |what| {
+                eprintln!("[{:7.1} s] {what}", started.elapsed().as_secs_f64());
+            })
+            .map_err(anyhow::Error::msg)?;
+            let p = &suite.prepared;
+            println!("preparation: {} steps, {:.1} s; loading from t = {:.4e} s", p.steps, p.wall_seconds, p.state.time);
+            println!(
+                "{:<11} {:>9} {:>9} {:>8} {:>8} {:>9} {:>9} {:>7} {:>7} {:>9} {:>8} {:>8} {:>6}  failed",
+                "protocol", "dt [s]", "I", "steps", "wall s", "peak MPa", "5% MPa", "band°", "w d50", "residual", "err pk", "err 5%", "Δ°"
+            );
+            let reference = suite.converged();
+            for r in &suite.results {
+                let e = reference.map(|c| errors(r, c));
+                println!(
+                    "{:<11} {:>9.3e} {:>9.2e} {:>8} {:>8.1} {:>9.4} {:>9.4} {:>7.1} {:>7.1} {:>9.1e} {:>8.4} {:>8.4} {:>6.1}  {}",
+                    r.protocol.label,
+                    r.dt,
+                    r.inertial_number,
+                    r.steps,
+                    r.wall_seconds,
+                    1e-6 * r.peak_stress,
+                    r.stress_at_5_percent.map_or(f64::NAN, |s| 1e-6 * s),
+                    r.band.as_ref().map_or(f64::NAN, |b| b.inclination_deg),
+                    r.band.as_ref().and_then(|b| b.width_d50).unwrap_or(f64::NAN),
+                    r.residual,
+                    e.map_or(f64::NAN, |e| e.peak_stress),
+                    e.map_or(f64::NAN, |e| e.stress_at_5_percent),
+                    e.map_or(f64::NAN, |e| e.inclination_deg),
+                    r.failed.as_deref().or(r.band_error.as_deref()).unwrap_or("")
+                );
+            }
+            let files = write_biaxial_suite(&out, &suite).with_context(|| format!("writing into {}", out.display()))?;
+            println!("wrote {} into {}", files.join(", "), out.display());
+            Ok(())
+        }
+        Command::Accuracy { suite: AccuracySuite::Skin, out, grains, .. } => {
             use shearlab::app::accuracy::{skin_suite, write_skin_suite};
             let rows = skin_suite(grains, 2000).map_err(anyhow::Error::msg)?;
             println!("{:>8} {:>9} {:>11} {:>13} {:>15}  same result", "skin/r0", "rebuilds", "candidates", "s per step", "neighbour s");

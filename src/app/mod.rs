@@ -1,9 +1,10 @@
 //! The application: the ECS plugin and headless runner ([`runner`]), rerun recordings
 //! ([`recording`]), the throughput benchmarks ([`bench`]) and the speed-against-accuracy
-//! suites ([`accuracy`]), edits of a running simulation ([`edits`]) and the interactive lab
+//! suites ([`accuracy`], [`accuracy_biaxial`]), edits of a running simulation ([`edits`]) and the interactive lab
 //! window ([`window`]).
 
 pub mod accuracy;
+pub mod accuracy_biaxial;
 pub mod bench;
 #[cfg(feature = "ecs")]
 pub mod edits;

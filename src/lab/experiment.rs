@@ -367,6 +367,17 @@ impl Experiment {
         self.saved_materials.is_some()
     }
 
+    /// Multiplies the times the running stage keeps (its start, the last steady-state check)
+    /// by `factor`, for a state whose clock was scaled by the same factor (mass scaling,
+    /// [`crate::lab::protocols`]): the stage's elapsed time, hence the loading's ramp, scales
+    /// exactly with it.
+    pub fn rescale_time(&mut self, factor: f64) {
+        self.stage_start.1 *= factor;
+        if let Some(c) = &mut self.last_check {
+            c.0 *= factor;
+        }
+    }
+
     /// Changes the nominal strain rate (1/s) of every loading stage from now on: of the one
     /// running (its drive at once, or its ramp towards the new rate) and of those to come. A
     /// running load may not change direction (its peak and stop criteria assume one sign).

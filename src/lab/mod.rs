@@ -6,3 +6,4 @@
 pub mod experiment;
 pub mod impact;
 pub mod limits;
+pub mod protocols;

@@ -79,3 +79,65 @@ fn the_verlet_skin_changes_the_cost_not_the_result() {
     }
     assert!(rows[0].rebuilds > 2 * rows.last().unwrap().rebuilds, "the thin skin must rebuild more: {rows:?}");
 }
+
+/// A small plane-strain specimen of the reduced biaxial scene (a quarter of its section, 360
+/// grains), prepared briefly and loaded to 0.5 % axial strain: seconds, not minutes.
+fn small_biaxial() -> shearlab::io::scene::Scene {
+    let path = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("scenes/biaxial_unbonded_small.ron");
+    let text = std::fs::read_to_string(&path)
+        .unwrap()
+        .replace("PlaneStrain(width: 4.7, height: 9.4, depth: 1.2)", "PlaneStrain(width: 2.4, height: 4.8, depth: 1.2)")
+        .replace("count: 1400", "count: 360");
+    let a = text.find("    stages: [").unwrap();
+    let b = a + text[a..].find("\n    ],").unwrap() + "\n    ],".len();
+    let mut text = text;
+    text.replace_range(
+        a..b,
+        "    stages: [Relax(damping: 50, energy_ratio: 1e-3, max_duration: 2, pressure: 0.1), \
+         Confine(pressure: 0.1, damping: 2.0, tolerance: 2e-3, max_duration: 3, frictionless: true), \
+         Load(strain_rate: 0.0016, until_strain: 0.005)],",
+    );
+    shearlab::io::scene::Scene::parse(&path, text).unwrap_or_else(|e| panic!("{e}"))
+}
+
+#[test]
+fn mass_scaling_is_the_strain_rate_in_disguise_and_the_scene_protocol_loads_as_the_scene_runs() {
+    use shearlab::app::accuracy_biaxial::biaxial_suite;
+    use shearlab::app::runner::{DemSimulation, DemStatus, finish_plugins, headless_app};
+    use shearlab::lab::protocols::Protocol;
+    let scene = small_biaxial();
+    let p = |label: &str, step, rate, mass| Protocol { label: label.into(), step_factor: step, rate_factor: rate, mass_factor: mass };
+    let protocols = [Protocol::scene(), p("mass x4", 1.0, 1.0, 4.0), p("rate x2", 1.0, 2.0, 1.0)];
+    let suite = biaxial_suite(&scene, &protocols, |_| {}).unwrap();
+    let [own, mass, rate] = &suite.results[..] else { panic!("three results") };
+    for r in &suite.results {
+        assert!(r.failed.is_none() && r.peak_strain > 0.0, "{}: {:?}", r.protocol.label, r.failed);
+    }
+    // Restitution damping (c = 2ζ√(m*k)), no background damping in the loading, no gravity:
+    // masses × 4 with the clock × 2 leave the equations of motion unchanged, so mass × 4 at the
+    // scene's rate is rate × 2, position for position at every strain. The scaled products are
+    // exact in binary (4, 2, ½), so bit for bit.
+    assert_eq!(mass.steps, rate.steps);
+    assert_eq!(mass.end.particles.position, rate.end.particles.position, "mass x4 is not rate x2");
+    // Energies too: the kinetic energy ½(4m)(v/2)², friction, damping c v² Δt with c × 2.
+    assert_eq!(format!("{:?}", mass.end.energy), format!("{:?}", rate.end.energy));
+    assert_eq!(mass.residual, rate.residual);
+    assert_eq!(mass.rows.len(), rate.rows.len());
+    for (a, b) in mass.rows.iter().zip(&rate.rows) {
+        assert_eq!((a.axial_strain, a.axial_stress), (b.axial_strain, b.axial_stress));
+    }
+    // The loading rate does matter here (I = 1.5e-3 → 3e-3): otherwise the equality above
+    // would say nothing about the scaling.
+    assert_ne!(own.end.particles.position, rate.end.particles.position);
+    // The suite's "scene" protocol is what `shearlab run` steps: the same end state bit for bit.
+    let out = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("target/test-out/protocol-scene");
+    let _ = std::fs::remove_dir_all(&out);
+    let mut app = headless_app(&scene, &out, 1, false).unwrap();
+    finish_plugins(&mut app);
+    while !app.world().resource::<DemStatus>().finished {
+        app.update();
+    }
+    assert!(app.world().resource::<DemStatus>().error.is_none());
+    let run = &app.world().resource::<DemSimulation>().0.state;
+    assert_eq!((run.step, &run.particles.position), (suite.prepared.state.step + own.steps, &own.end.particles.position));
+}

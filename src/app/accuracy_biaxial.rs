@@ -1,0 +1,221 @@
+//! `shearlab accuracy --suite biaxial`: what the loading protocol of the reduced biaxial test
+//! costs and changes (issue #14): its time step, strain rate and mass scaling, each point one
+//! loading of the same prepared specimen ([`crate::lab::protocols`]), against the converged
+//! run, the finest step at the slowest loading ([`CONVERGED`]).
+//!
+//! Errors against the converged run: the peak axial stress and the stress at 5 % axial strain
+//! (relative), the band's inclination (degrees, the strongest band of each) and its FWHM width
+//! (relative), and each run's own energy-balance residual over the energy supplied. Cost: the
+//! wall seconds of the loading on one thread (the preparation, shared by all, is reported once).
+
+use std::path::Path;
+
+use crate::io::atomic::write_atomic;
+use crate::io::chart::{Chart, Series};
+use crate::io::experiment_files::EXPERIMENT_BOUNDARY_D50;
+use crate::io::scene::Scene;
+use crate::lab::protocols::{Prepared, Protocol, ProtocolResult, load, prepare};
+
+fn protocol(label: &str, step: f64, rate: f64, mass: f64) -> Protocol {
+    Protocol { label: label.into(), step_factor: step, rate_factor: rate, mass_factor: mass }
+}
+
+/// The converged run's factors: half the scene's step at half its strain rate.
+pub const CONVERGED: (f64, f64) = (0.5, 0.5);
+
+/// The protocols of the suite: the scene's; its step × 0.5, 1.5, 2; its rate × 0.5, 2, 4; its
+/// masses × 4 (which must equal rate × 2: [`crate::lab::protocols`]); and the converged run.
+pub fn protocols() -> Vec<Protocol> {
+    vec![
+        Protocol::scene(),
+        protocol("step x0.5", 0.5, 1.0, 1.0),
+        protocol("step x1.5", 1.5, 1.0, 1.0),
+        protocol("step x2", 2.0, 1.0, 1.0),
+        protocol("rate x0.5", 1.0, 0.5, 1.0),
+        protocol("rate x2", 1.0, 2.0, 1.0),
+        protocol("rate x4", 1.0, 4.0, 1.0),
+        protocol("mass x4", 1.0, 1.0, 4.0),
+        protocol("converged", CONVERGED.0, CONVERGED.1, 1.0),
+    ]
+}
+
+/// The suite's outcome: the preparation and every protocol's result.
+pub struct BiaxialSuite {
+    pub prepared: Prepared,
+    pub results: Vec<ProtocolResult>,
+}
+
+impl BiaxialSuite {
+    /// The converged run's result (the last protocol with [`CONVERGED`]'s factors).
+    pub fn converged(&self) -> Option<&ProtocolResult> {
+        self.results.iter().rfind(|r| {
+            (r.protocol.step_factor, r.protocol.rate_factor, r.protocol.mass_factor) == (CONVERGED.0, CONVERGED.1, 1.0)
+                && r.failed.is_none()
+        })
+    }
+}
+
+/// Errors of one result against the converged one.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct ProtocolErrors {
+    pub peak_stress: f64,
+    pub stress_at_5_percent: f64,
+    /// |Δ inclination|, degrees.
+    pub inclination_deg: f64,
+    pub width: f64,
+}
+
+/// The errors of `r` against `reference` (NaN where either lacks the figure).
+pub fn errors(r: &ProtocolResult, reference: &ProtocolResult) -> ProtocolErrors {
+    let rel = |a: f64, b: f64| ((a - b) / b).abs();
+    let opt = |a: Option<f64>, b: Option<f64>| match (a, b) {
+        (Some(a), Some(b)) => rel(a, b),
+        _ => f64::NAN,
+    };
+    let band = |r: &ProtocolResult| r.band.as_ref().map(|b| b.inclination_deg);
+    let width = |r: &ProtocolResult| r.band.as_ref().and_then(|b| b.width_d50);
+    ProtocolErrors {
+        peak_stress: rel(r.peak_stress, reference.peak_stress),
+        stress_at_5_percent: opt(r.stress_at_5_percent, reference.stress_at_5_percent),
+        inclination_deg: match (band(r), band(reference)) {
+            (Some(a), Some(b)) => (a - b).abs(),
+            _ => f64::NAN,
+        },
+        width: opt(width(r), width(reference)),
+    }
+}
+
+/// Prepares the specimen of `scene` once and loads it under each of `protocols` on one thread
+/// (the suite's costs are one core's); `progress` is told each protocol's label as it starts.
+pub fn biaxial_suite(scene: &Scene, protocols: &[Protocol], mut progress: impl FnMut(&str)) -> Result<BiaxialSuite, String> {
+    let (mut sim, plan) = scene.build_experiment(1).map_err(|e| e.to_string())?;
+    let plan = plan.ok_or_else(|| format!("{}: the scene has no stages to load", scene.path.display()))?;
+    sim.set_guard_window((scene.output_interval() / sim.state.dt).round() as u64);
+    progress("preparation");
+    let prepared = prepare(sim, plan, scene.output_interval())?;
+    let mut results = vec![];
+    for p in protocols {
+        progress(&p.label);
+        results.push(load(&prepared, p, 1, EXPERIMENT_BOUNDARY_D50)?);
+    }
+    Ok(BiaxialSuite { prepared, results })
+}
+
+/// Writes `accuracy_biaxial.csv` (one row per protocol), `accuracy_biaxial_curves.csv` (every
+/// protocol's rows), and the charts `accuracy_biaxial.png` (each error against the loading's wall
+/// time, log–log, one series per knob) and `accuracy_biaxial_curves.png` (the stress–strain
+/// curves) into `out`, atomically; returns the file names.
+pub fn write_biaxial_suite(out: &Path, suite: &BiaxialSuite) -> std::io::Result<Vec<String>> {
+    std::fs::create_dir_all(out)?;
+    let reference = suite.converged();
+    let field = |m: &Option<String>| m.as_deref().map_or(String::new(), |m| m.replace([',', '"', '\n'], " "));
+    let opt = |x: Option<f64>| x.map_or(String::new(), |x| x.to_string());
+    let mut csv = String::from(
+        "protocol,step_factor,rate_factor,mass_factor,dt_s,strain_rate_per_s,inertial_number,steps,wall_seconds,peak_stress_pa,peak_strain,stress_at_5_percent_pa,friction_deg,dilatancy_deg,roscoe_deg,coulomb_deg,band_inclination_deg,band_width_d50,second_band_inclination_deg,energy_residual,peak_stress_error,stress_at_5_percent_error,inclination_error_deg,width_error,failed\n",
+    );
+    for r in &suite.results {
+        let e = reference.map(|c| errors(r, c)).unwrap_or(ProtocolErrors { peak_stress: f64::NAN, ..Default::default() });
+        let a = r.angles;
+        let b = r.band.as_ref();
+        csv += &format!(
+            "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}\n",
+            r.protocol.label,
+            r.protocol.step_factor,
+            r.protocol.rate_factor,
+            r.protocol.mass_factor,
+            r.dt,
+            r.strain_rate,
+            r.inertial_number,
+            r.steps,
+            r.wall_seconds,
+            r.peak_stress,
+            r.peak_strain,
+            opt(r.stress_at_5_percent),
+            opt(a.map(|a| a.friction_deg)),
+            opt(a.map(|a| a.dilatancy_deg)),
+            opt(a.map(|a| a.roscoe_deg)),
+            opt(a.map(|a| a.coulomb_deg)),
+            opt(b.map(|b| b.inclination_deg)),
+            opt(b.and_then(|b| b.width_d50)),
+            opt(b.and_then(|b| b.more_bands.first()).map(|m| m.inclination_deg)),
+            r.residual,
+            e.peak_stress,
+            e.stress_at_5_percent,
+            e.inclination_deg,
+            e.width,
+            field(&r.failed.clone().or(r.band_error.clone()))
+        );
+    }
+    write_atomic(&out.join("accuracy_biaxial.csv"), csv.as_bytes())?;
+    let mut curves = String::from("protocol,axial_strain,axial_stress_pa,volumetric_strain,inertial_number,coordination\n");
+    for r in &suite.results {
+        for m in &r.rows {
+            curves += &format!(
+                "{},{},{},{},{},{}\n",
+                r.protocol.label, m.axial_strain, m.axial_stress, m.volumetric_strain, m.inertial_number, m.coordination
+            );
+        }
+    }
+    write_atomic(&out.join("accuracy_biaxial_curves.csv"), curves.as_bytes())?;
+    let lg = |x: f64| if x > 0.0 && x.is_finite() { x.log10() } else { f64::NAN };
+    // One series per knob through the scene's point, in order of cost; the label names the
+    // factors and the inertial numbers.
+    let knob = |name: &str, pick: &dyn Fn(&Protocol) -> bool, y: &dyn Fn(&ProtocolErrors) -> f64, dashed: bool| -> Option<Series> {
+        let reference = reference?;
+        let mut pts: Vec<&ProtocolResult> = suite.results.iter().filter(|r| pick(&r.protocol) && r.failed.is_none()).collect();
+        pts.sort_by(|a, b| a.wall_seconds.total_cmp(&b.wall_seconds));
+        let label = pts
+            .iter()
+            .map(|r| format!("{} (I {:.1e})", r.protocol.label.trim_start_matches(name).trim(), r.inertial_number))
+            .collect::<Vec<_>>()
+            .join(", ");
+        Some(Series {
+            label: format!("{name}: {label}"),
+            points: pts.iter().map(|r| (lg(r.wall_seconds), lg(y(&errors(r, reference))))).collect(),
+            dashed,
+        })
+    };
+    let is = |p: &Protocol, step: f64, rate: f64, mass: f64| (p.step_factor, p.rate_factor, p.mass_factor) == (step, rate, mass);
+    let step_knob = |p: &Protocol| p.rate_factor == 1.0 && p.mass_factor == 1.0;
+    let rate_knob = |p: &Protocol| p.step_factor == 1.0 && p.mass_factor == 1.0;
+    let mass_knob = |p: &Protocol| p.step_factor == 1.0 && p.rate_factor == 1.0;
+    let mut series = vec![];
+    for (what, y, dashed) in [
+        ("peak", &(|e: &ProtocolErrors| e.peak_stress) as &dyn Fn(&ProtocolErrors) -> f64, false),
+        ("σ at 5 %", &|e: &ProtocolErrors| e.stress_at_5_percent, true),
+    ] {
+        for (name, pick) in [("step", &step_knob as &dyn Fn(&Protocol) -> bool), ("rate", &rate_knob), ("mass", &mass_knob)] {
+            if let Some(s) = knob(name, pick, y, dashed) {
+                series.push(Series { label: format!("{what}, {}", s.label), ..s });
+            }
+        }
+    }
+    let chart = Chart {
+        title: "Reduced biaxial test: stress error against the cost of the loading (converged: step x0.5, rate x0.5)".into(),
+        x_label: "log10 wall seconds of the loading (one thread)".into(),
+        y_label: "log10 relative error (solid: peak; dashed: at 5 % strain)".into(),
+        series,
+    };
+    chart.write_png(&out.join("accuracy_biaxial.png")).map_err(|e| std::io::Error::other(e.to_string()))?;
+    let curves_chart = Chart {
+        title: "Reduced biaxial test: axial stress against axial strain, each protocol".into(),
+        x_label: "axial strain (%)".into(),
+        y_label: "axial stress (MPa)".into(),
+        series: suite
+            .results
+            .iter()
+            .map(|r| Series {
+                label: r.protocol.label.clone(),
+                points: r.rows.iter().map(|m| (100.0 * m.axial_strain, 1e-6 * m.axial_stress)).collect(),
+                dashed: is(&r.protocol, CONVERGED.0, CONVERGED.1, 1.0),
+            })
+            .collect(),
+    };
+    curves_chart.write_png(&out.join("accuracy_biaxial_curves.png")).map_err(|e| std::io::Error::other(e.to_string()))?;
+    Ok(vec![
+        "accuracy_biaxial.csv".into(),
+        "accuracy_biaxial_curves.csv".into(),
+        "accuracy_biaxial.png".into(),
+        "accuracy_biaxial_curves.png".into(),
+    ])
+}

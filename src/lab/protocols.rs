@@ -1,0 +1,285 @@
+//! Loading protocols of a quasi-static test, compared on one prepared specimen (issue #14's
+//! biaxial suite): the time step, the strain rate and mass scaling, each as a factor on the
+//! scene's own, and what each costs in wall time and changes in the result.
+//!
+//! The specimen is prepared once (every stage before the loading, as the scene scripts them)
+//! and each protocol loads a copy of it from the start of loading, so that the protocols differ
+//! in their loading only:
+//! - **time step**: Δt = `step_factor` × the scene's step (a `FractionOfCritical(f)` scene's
+//!   step is f × the set-up estimate, so this is f × `step_factor`);
+//! - **strain rate**: `rate_factor` × the scene's nominal rate ε̇;
+//! - **mass scaling**: every particle's mass and rotational inertia × `mass_factor` = s
+//!   (the specimen's density with them, so the inertial number I = ε̇ d50 √(ρ/p) reads the
+//!   scaled ρ), the step × √s (the critical step grows with √m), and the velocities of the
+//!   prepared state ÷ √s and its clock × √s: the state that the same preparation reaches in √s
+//!   times the time, so the kinetic energy, and the energy guard's window, stay as they were.
+//!
+//! Mass scaling is the strain rate in disguise. With restitution-based damping (c = 2ζ√(m*k),
+//! ζ set by e), no background damping and no gravity, every force depends on the positions and
+//! on velocities only through c v; masses × s and time × √s leave the equations of motion
+//! unchanged. Mass × s at rate ε̇ is then the same run as mass × 1 at rate √s ε̇, position for
+//! position at the same strain: the suite's point "mass × 4" lies on "rate × 2" (with powers of
+//! 4 and 2 every scaled product is exact, so the two agree bit for bit;
+//! `tests/suite/accuracy.rs` asserts it). With a fixed D_n (`Coefficient`, Table 5.1's
+//! 100 N·s/m) the damping ratio falls as 1/√s instead and the two differ.
+//!
+//! Each protocol reports what `experiment.csv` and `experiment.json` would: the peak axial
+//! stress, the stress at 5 % axial strain (interpolated between rows), the strength angles and
+//! the band at the end ([`analyse_specimen_band`] from the start of loading), with the wall
+//! time of its loading and the energy-balance residual over it.
+
+use std::time::Instant;
+
+use crate::analysis::specimen_band::{BandScore, BandSummary, analyse_specimen_band};
+use crate::dem::sim::SimCheckpoint;
+use crate::dem::{SimState, Simulation};
+use crate::lab::experiment::{Experiment, ExperimentPlan, Measurement, StageKind, StrengthAngles};
+
+/// One loading protocol, as factors on the scene's own (1, 1, 1: the scene as shipped).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Protocol {
+    /// Short name for tables and legends, e.g. `rate x0.5`.
+    pub label: String,
+    /// Time step over the scene's, 1.
+    pub step_factor: f64,
+    /// Strain rate over the scene's, 1.
+    pub rate_factor: f64,
+    /// Mass (density) of every free particle over the scene's, 1.
+    pub mass_factor: f64,
+}
+
+impl Protocol {
+    /// The scene's own protocol.
+    pub fn scene() -> Protocol {
+        Protocol { label: "scene".into(), step_factor: 1.0, rate_factor: 1.0, mass_factor: 1.0 }
+    }
+}
+
+/// A specimen prepared for loading: the state at the start of the loading stage, what the
+/// simulation needs to go on from it bit for bit, and the experiment there.
+pub struct Prepared {
+    pub state: SimState,
+    checkpoint: SimCheckpoint,
+    experiment: Experiment,
+    /// The scene's output interval, s: rows come at its strain increment, ε̇ × interval.
+    pub output_interval: f64,
+    /// The scene's nominal strain rate of the loading, 1/s (signed: compression positive).
+    pub strain_rate: f64,
+    /// Steps and wall seconds the preparation took.
+    pub steps: u64,
+    pub wall_seconds: f64,
+}
+
+/// Runs every stage before the loading stage of `plan` on `sim` (as the runner does: a step,
+/// then [`Experiment::after_step`]) and keeps the state where loading starts.
+pub fn prepare(mut sim: Simulation, plan: ExperimentPlan, output_interval: f64) -> Result<Prepared, String> {
+    let strain_rate = plan
+        .stages
+        .iter()
+        .find_map(|s| match s {
+            crate::lab::experiment::Stage::Load { strain_rate, .. } => Some(*strain_rate),
+            _ => None,
+        })
+        .ok_or("the scene has no Load stage to compare protocols on")?;
+    let started = Instant::now();
+    let step0 = sim.state.step;
+    let mut exp = Experiment::start(plan, &mut sim);
+    // Rows as the runner records them (at t = 0, then at the first step past each multiple of
+    // the interval): which grains a row finds with the specimen enters the loading's reference.
+    let mut next_row = 0.0;
+    while exp.stage().map(|s| s.kind()) != Some(StageKind::Load) {
+        if exp.finished {
+            return Err("the experiment finished before its Load stage".into());
+        }
+        if sim.state.time >= next_row - 0.5 * sim.state.dt {
+            exp.record(&sim.state);
+            while sim.state.time >= next_row - 0.5 * sim.state.dt {
+                next_row += output_interval;
+            }
+        }
+        sim.step().map_err(|e| format!("preparing the specimen: {e}"))?;
+        exp.after_step(&mut sim, output_interval);
+    }
+    // The runner records a row before the first loading step; so does each protocol.
+    let _ = exp.take_reference_request();
+    Ok(Prepared {
+        steps: sim.state.step - step0,
+        wall_seconds: started.elapsed().as_secs_f64(),
+        checkpoint: sim.checkpoint(),
+        state: sim.state,
+        experiment: exp,
+        output_interval,
+        strain_rate,
+    })
+}
+
+/// What one protocol's loading gave.
+#[derive(Debug, Clone)]
+pub struct ProtocolResult {
+    pub protocol: Protocol,
+    /// Time step, s, and strain rate, 1/s, it loaded with.
+    pub dt: f64,
+    pub strain_rate: f64,
+    /// Steps and wall seconds of the loading.
+    pub steps: u64,
+    pub wall_seconds: f64,
+    /// One row per strain increment ε̇₀ × interval (the scene's rows' increment), from the start.
+    pub rows: Vec<Measurement>,
+    /// Largest axial stress over the rows, Pa, and its strain.
+    pub peak_stress: f64,
+    pub peak_strain: f64,
+    /// Axial stress at 5 % axial strain, Pa, linear between rows; `None` if loading stopped before.
+    pub stress_at_5_percent: Option<f64>,
+    /// Mean inertial number over the rows from the peak on (the quasi-static measure at the
+    /// band's formation).
+    pub inertial_number: f64,
+    pub angles: Option<StrengthAngles>,
+    /// The band at the end of loading, from the start of loading.
+    pub band: Option<BandSummary>,
+    /// Why no band was found, if none was.
+    pub band_error: Option<String>,
+    /// Energy-balance residual over the loading over the energy supplied in it, 1.
+    pub residual: f64,
+    /// Why the loading stopped early (the guard, a bad state), if it did.
+    pub failed: Option<String>,
+    /// The state at the end of loading.
+    pub end: SimState,
+}
+
+/// Strain at which [`ProtocolResult::stress_at_5_percent`] is read.
+pub const MID_STRAIN: f64 = 0.05;
+
+/// Loads a copy of `prepared` under `protocol` to the end of the Load stage, on `threads`.
+/// The band is measured on the grains of the specimen's material, `boundary_d50` d50 of the
+/// loaded faces out of the vote.
+pub fn load(prepared: &Prepared, protocol: &Protocol, threads: usize, boundary_d50: f64) -> Result<ProtocolResult, String> {
+    let s = protocol.mass_factor;
+    if !(s > 0.0 && s.is_finite() && protocol.step_factor > 0.0 && protocol.step_factor.is_finite() && protocol.rate_factor > 0.0)
+        || !protocol.rate_factor.is_finite()
+    {
+        return Err(format!("protocol {}: every factor must be positive and finite: {protocol:?}", protocol.label));
+    }
+    let mut state = prepared.state.clone();
+    scale_masses(&mut state, s);
+    let root = s.sqrt();
+    state.dt *= protocol.step_factor * root;
+    let mut sim = Simulation::resume(state, prepared.checkpoint.clone(), threads).map_err(|e| format!("{}: {e}", protocol.label))?;
+    let mut exp = prepared.experiment.clone();
+    // The clock scales with the masses' √s too, so the loading's elapsed time, hence its
+    // ramp, is that of the unscaled run times √s exactly.
+    sim.state.time *= root;
+    exp.rescale_time(root);
+    let rate = prepared.strain_rate * protocol.rate_factor;
+    exp.set_strain_rate(&mut sim, rate)?;
+    // Rows at the scene's strain increment; the guard checks over one row.
+    let interval = prepared.output_interval / protocol.rate_factor;
+    sim.set_guard_window((interval / sim.state.dt).round() as u64);
+    let (t0, step0, e0) = (sim.state.time, sim.state.step, sim.state.energy.clone());
+    let started = Instant::now();
+    let mut rows = vec![exp.record(&sim.state).measurement];
+    let mut next = 1u64;
+    let mut failed = None;
+    while !exp.finished && exp.stage().is_some_and(|s| s.kind() == StageKind::Load) {
+        if let Err(e) = sim.step() {
+            failed = Some(e.to_string());
+            break;
+        }
+        exp.after_step(&mut sim, interval);
+        if sim.state.time - t0 >= next as f64 * interval - 0.5 * sim.state.dt {
+            rows.push(exp.record(&sim.state).measurement);
+            next += 1;
+        }
+    }
+    if failed.is_none() && rows.last().is_none_or(|m| m.axial_strain != exp.last().axial_strain) {
+        rows.push(exp.record(&sim.state).measurement);
+    }
+    let wall_seconds = started.elapsed().as_secs_f64();
+    let e = &sim.state.energy;
+    let supplied = (e.energy_input - e0.energy_input).max(f64::MIN_POSITIVE);
+    let residual = (e.balance_residual() - e0.balance_residual()) / supplied;
+    let peak = rows.iter().copied().max_by(|a, b| a.axial_stress.total_cmp(&b.axial_stress)).unwrap_or_default();
+    let after_peak: Vec<f64> = rows.iter().filter(|m| m.axial_strain >= peak.axial_strain).map(|m| m.inertial_number).collect();
+    let inertial_number = after_peak.iter().sum::<f64>() / after_peak.len().max(1) as f64;
+    let (band, band_error) = match analyse_specimen_band(
+        &prepared.state,
+        &sim.state,
+        exp.plan.specimen_material,
+        matches!(exp.plan.section, crate::prep::specimen::Section::PlaneStrain { .. }),
+        BandScore::Auto,
+        boundary_d50,
+    ) {
+        Ok(b) => (Some(b.summary), None),
+        Err(e) => (None, Some(e)),
+    };
+    Ok(ProtocolResult {
+        protocol: protocol.clone(),
+        dt: sim.state.dt,
+        strain_rate: rate,
+        steps: sim.state.step - step0,
+        wall_seconds,
+        peak_stress: peak.axial_stress,
+        peak_strain: peak.axial_strain,
+        stress_at_5_percent: at_strain(&rows, MID_STRAIN),
+        inertial_number,
+        angles: StrengthAngles::of(&rows),
+        rows,
+        band,
+        band_error,
+        residual,
+        failed,
+        end: sim.state,
+    })
+}
+
+/// Masses and rotational inertias of every particle × `s`, their velocities (prescribed ones
+/// too) ÷ √s, and the density of every material × `s` ([`Protocol::mass_factor`]). A
+/// prescribed particle's mass does not enter its contacts (it is infinitely heavy there), but
+/// it enters the kinetic energy, which must scale as the free ones' does.
+fn scale_masses(state: &mut SimState, s: f64) {
+    if s == 1.0 {
+        return;
+    }
+    let root = s.sqrt();
+    let p = &mut state.particles;
+    for i in 0..p.len() {
+        p.mass[i] *= s;
+        p.inertia[i] *= s;
+        p.velocity[i] /= root;
+        p.angular_velocity[i] /= root;
+        let m = &mut p.motion[i];
+        m.velocity = m.velocity.map(|v| v / root);
+        m.angular_velocity = m.angular_velocity.map(|w| w / root);
+    }
+    for m in &mut state.materials {
+        m.density *= s;
+    }
+}
+
+/// The axial stress at axial strain `strain`, linear between the two rows around it, Pa.
+pub fn at_strain(rows: &[Measurement], strain: f64) -> Option<f64> {
+    rows.windows(2).find(|w| w[0].axial_strain <= strain && w[1].axial_strain >= strain).map(|w| {
+        let span = w[1].axial_strain - w[0].axial_strain;
+        if span > 0.0 {
+            w[0].axial_stress + (strain - w[0].axial_strain) / span * (w[1].axial_stress - w[0].axial_stress)
+        } else {
+            w[0].axial_stress
+        }
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn row(strain: f64, stress: f64) -> Measurement {
+        Measurement { axial_strain: strain, axial_stress: stress, ..Default::default() }
+    }
+
+    #[test]
+    fn stress_at_a_strain_is_linear_between_the_rows_around_it() {
+        let rows = [row(0.0, 0.0), row(0.04, 4.0), row(0.06, 2.0)];
+        assert_eq!(at_strain(&rows, 0.05), Some(3.0));
+        assert_eq!(at_strain(&rows, 0.04), Some(4.0));
+        assert_eq!(at_strain(&rows, 0.07), None);
+    }
+}
