@@ -203,6 +203,10 @@ enum Command {
         /// The scene of the biaxial suite (any scene with a Load stage).
         #[arg(long, default_value = "scenes/biaxial_unbonded_small.ron")]
         scene: PathBuf,
+        /// Only these protocols of the biaxial suite, by label (e.g. `scene,step x2`); the
+        /// errors need `converged` among them.
+        #[arg(long, value_delimiter = ',')]
+        only: Vec<String>,
     },
     /// Throughput benchmark: particle-steps per second of a dense packing.
     Bench {
@@ -327,6 +331,9 @@ enum AccuracySuite {
     /// Loading protocol: time step, strain rate and mass scaling of the reduced biaxial test,
     /// each loading the same prepared specimen, against the converged run (about 15 minutes).
     Biaxial,
+    /// The baseline this project replaces: rapier's rigid-body impulse solver on the CO-T1
+    /// impact and on a pile at rest, beside shearlab's soft contacts.
+    Rapier,
 }
 
 #[derive(Subcommand)]
@@ -600,42 +607,90 @@ fn run(cli: Cli) -> Result<()> {
             println!("wrote {} into {}", files.join(", "), out.display());
             Ok(())
         }
-        Command::Accuracy { suite: AccuracySuite::Biaxial, out, scene, .. } => {
-            use shearlab::app::accuracy_biaxial::{biaxial_suite, errors, protocols, write_biaxial_suite};
+        Command::Accuracy { suite: AccuracySuite::Biaxial, out, scene, only, .. } => {
+            use shearlab::app::accuracy_biaxial::{biaxial_suite, errors, noise_floor, protocols, write_biaxial_suite};
             let scene = shearlab::io::scene::Scene::load(&scene)?;
             let started = std::time::Instant::now();
-            let suite = biaxial_suite(&scene, &protocols(), |what| {
+            let mut chosen = protocols();
+            if !only.is_empty() {
+                if let Some(bad) = only.iter().find(|l| !chosen.iter().any(|p| &p.label == *l)) {
+                    let labels: Vec<&str> = chosen.iter().map(|p| p.label.as_str()).collect();
+                    anyhow::bail!("--only: no protocol '{bad}' (the suite's are: {})", labels.join(", "));
+                }
+                chosen.retain(|p| only.contains(&p.label));
+            }
+            let suite = biaxial_suite(&scene, &chosen, |what| {
                 eprintln!("[{:7.1} s] {what}", started.elapsed().as_secs_f64());
             })
             .map_err(anyhow::Error::msg)?;
             let p = &suite.prepared;
             println!("preparation: {} steps, {:.1} s; loading from t = {:.4e} s", p.steps, p.wall_seconds, p.state.time);
             println!(
-                "{:<11} {:>9} {:>9} {:>8} {:>8} {:>9} {:>9} {:>7} {:>7} {:>9} {:>8} {:>8} {:>6}  failed",
-                "protocol", "dt [s]", "I", "steps", "wall s", "peak MPa", "5% MPa", "band°", "w d50", "residual", "err pk", "err 5%", "Δ°"
+                "{:<11} {:>9} {:>9} {:>8} {:>8} {:>7} {:>9} {:>9} {:>7} {:>7} {:>9} {:>7} {:>8} {:>8} {:>6}  failed",
+                "protocol", "dt [s]", "I", "steps", "wall s", "row pk", "peak MPa", "4-6% MPa", "band°", "w d50", "residual", "dt/crit", "err pk", "err 5%", "Δ°"
             );
             let reference = suite.converged();
             for r in &suite.results {
                 let e = reference.map(|c| errors(r, c));
                 println!(
-                    "{:<11} {:>9.3e} {:>9.2e} {:>8} {:>8.1} {:>9.4} {:>9.4} {:>7.1} {:>7.1} {:>9.1e} {:>8.4} {:>8.4} {:>6.1}  {}",
+                    "{:<11} {:>9.3e} {:>9.2e} {:>8} {:>8.1} {:>7.4} {:>9.4} {:>9.4} {:>7.1} {:>7.1} {:>9.1e} {:>7.3} {:>8.4} {:>8.4} {:>6.1}  {}",
                     r.protocol.label,
                     r.dt,
                     r.inertial_number,
                     r.steps,
                     r.wall_seconds,
                     1e-6 * r.peak_stress,
+                    r.smoothed_peak.map_or(f64::NAN, |p| 1e-6 * p.0),
                     r.stress_at_5_percent.map_or(f64::NAN, |s| 1e-6 * s),
                     r.band.as_ref().map_or(f64::NAN, |b| b.inclination_deg),
                     r.band.as_ref().and_then(|b| b.width_d50).unwrap_or(f64::NAN),
                     r.residual,
+                    r.largest_dt_ratio,
                     e.map_or(f64::NAN, |e| e.peak_stress),
                     e.map_or(f64::NAN, |e| e.stress_at_5_percent),
                     e.map_or(f64::NAN, |e| e.inclination_deg),
                     r.failed.as_deref().or(r.band_error.as_deref()).unwrap_or("")
                 );
             }
+            if let Some((peak, mid)) = noise_floor(&suite) {
+                println!(
+                    "noise floor (relative sd over the step series, one inertial number): peak {peak:.4}, stress at 4-6 % {mid:.4}"
+                );
+            }
             let files = write_biaxial_suite(&out, &suite).with_context(|| format!("writing into {}", out.display()))?;
+            println!("wrote {} into {}", files.join(", "), out.display());
+            Ok(())
+        }
+        Command::Accuracy { suite: AccuracySuite::Rapier, out, .. } => {
+            use shearlab::app::accuracy_rapier::{rapier_suite, write_rapier_suite};
+            let s = rapier_suite().map_err(anyhow::Error::msg)?;
+            let h = shearlab::lab::rapier_baseline::co_t1();
+            println!("CO-T1 under rapier's impulse solver (Hertz: t_c = {:.3e} s, F_max = {:.4e} N)", h.duration, h.peak_force);
+            println!("{:>10} {:>5} {:>7} {:>11} {:>11} {:>8} {:>9} {:>9}", "dt [s]", "e", "steps", "t_c [s]", "F_max [N]", "rebound", "err t_c", "err F");
+            for r in &s.impacts {
+                println!(
+                    "{:>10.3e} {:>5} {:>7} {:>11.3e} {:>11.4e} {:>8.4} {:>9.2e} {:>9.2e}",
+                    r.dt, r.restitution, r.contact_steps, r.duration, r.peak_force, r.rebound, r.duration_error, r.peak_force_error
+                );
+            }
+            println!("\nPile: supports' load / weight, kinetic / (weight r), force–overlap rank correlation, median and deepest overlap / r");
+            for p in &s.pile {
+                println!(
+                    "{:<24} dt {:.3e} s, {:>8} steps, {:>7.2} s wall: supports {:.4} (floor {:.4}), kinetic {:.2e}, {} contacts, correlation {:.3}, overlap {:.2e} / {:.2e}",
+                    p.engine,
+                    p.dt,
+                    p.steps,
+                    p.wall_seconds,
+                    p.support_over_weight,
+                    p.floor_over_weight,
+                    p.kinetic_over_weight_radius,
+                    p.contacts,
+                    p.force_overlap_correlation,
+                    p.median_overlap_over_radius,
+                    p.max_overlap_over_radius
+                );
+            }
+            let files = write_rapier_suite(&out, &s).with_context(|| format!("writing into {}", out.display()))?;
             println!("wrote {} into {}", files.join(", "), out.display());
             Ok(())
         }

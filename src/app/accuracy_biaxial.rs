@@ -3,8 +3,9 @@
 //! loading of the same prepared specimen ([`crate::lab::protocols`]), against the converged
 //! run, the finest step at the slowest loading ([`CONVERGED`]).
 //!
-//! Errors against the converged run: the peak axial stress and the stress at 5 % axial strain
-//! (relative), the band's inclination (degrees, the strongest band of each) and its FWHM width
+//! Errors against the converged run: the specimen's peak axial stress (the largest running mean
+//! over 1 % of strain, past the drive's start-up spike) and the mean stress over 4–6 % axial
+//! strain (relative, [`crate::lab::protocols`]), the band's inclination (degrees, the strongest band of each) and its FWHM width
 //! (relative), and each run's own energy-balance residual over the energy supplied. Cost: the
 //! wall seconds of the loading on one thread (the preparation, shared by all, is reported once).
 
@@ -17,20 +18,25 @@ use crate::io::scene::Scene;
 use crate::lab::protocols::{Prepared, Protocol, ProtocolResult, load, prepare};
 
 fn protocol(label: &str, step: f64, rate: f64, mass: f64) -> Protocol {
-    Protocol { label: label.into(), step_factor: step, rate_factor: rate, mass_factor: mass }
+    Protocol { label: label.into(), step_factor: step, rate_factor: rate, mass_factor: mass, auto_safety: None }
 }
+
+/// The safety factor of the automatic step the suite measures (`time_step: Auto(0.9)`).
+pub const AUTO_SAFETY: f64 = 0.9;
 
 /// The converged run's factors: half the scene's step at half its strain rate.
 pub const CONVERGED: (f64, f64) = (0.5, 0.5);
 
-/// The protocols of the suite: the scene's; its step × 0.5, 1.5, 2; its rate × 0.5, 2, 4; its
-/// masses × 4 (which must equal rate × 2: [`crate::lab::protocols`]); and the converged run.
+/// The protocols of the suite: the scene's; its step × 0.5, 1.5, 2; the automatic step at
+/// [`AUTO_SAFETY`] of the running critical step; its rate × 0.5, 2, 4; its masses × 4 (which
+/// must equal rate × 2: [`crate::lab::protocols`]); and the converged run.
 pub fn protocols() -> Vec<Protocol> {
     vec![
         Protocol::scene(),
         protocol("step x0.5", 0.5, 1.0, 1.0),
         protocol("step x1.5", 1.5, 1.0, 1.0),
         protocol("step x2", 2.0, 1.0, 1.0),
+        Protocol { auto_safety: Some(AUTO_SAFETY), ..protocol("auto 0.9", 1.0, 1.0, 1.0) },
         protocol("rate x0.5", 1.0, 0.5, 1.0),
         protocol("rate x2", 1.0, 2.0, 1.0),
         protocol("rate x4", 1.0, 4.0, 1.0),
@@ -50,19 +56,45 @@ impl BiaxialSuite {
     pub fn converged(&self) -> Option<&ProtocolResult> {
         self.results.iter().rfind(|r| {
             (r.protocol.step_factor, r.protocol.rate_factor, r.protocol.mass_factor) == (CONVERGED.0, CONVERGED.1, 1.0)
+                && r.protocol.auto_safety.is_none()
                 && r.failed.is_none()
         })
     }
 }
 
 /// Errors of one result against the converged one.
-#[derive(Debug, Clone, Copy, Default)]
+#[derive(Debug, Clone, Copy)]
 pub struct ProtocolErrors {
+    /// Of the smoothed peak ([`ProtocolResult::smoothed_peak`]) and of the mean stress at 4–6 %.
     pub peak_stress: f64,
     pub stress_at_5_percent: f64,
     /// |Δ inclination|, degrees.
     pub inclination_deg: f64,
     pub width: f64,
+}
+
+impl ProtocolErrors {
+    /// Errors without a converged run to measure them against.
+    pub const UNKNOWN: ProtocolErrors =
+        ProtocolErrors { peak_stress: f64::NAN, stress_at_5_percent: f64::NAN, inclination_deg: f64::NAN, width: f64::NAN };
+}
+
+/// The noise floor of one realisation: the relative sample standard deviation of the smoothed
+/// peak and of the mean stress at 4–6 % over the protocols at the scene's rate and masses (the
+/// step series: the same inertial number, so the same physics, stepped along other rounding
+/// paths of a chaotic packing); `None` with fewer than three.
+pub fn noise_floor(suite: &BiaxialSuite) -> Option<(f64, f64)> {
+    let same: Vec<&ProtocolResult> =
+        suite.results.iter().filter(|r| r.protocol.rate_factor == 1.0 && r.protocol.mass_factor == 1.0 && r.failed.is_none()).collect();
+    // (the automatic step too: the same physics at another step)
+    let spread = |v: Vec<f64>| {
+        let n = v.len() as f64;
+        let mean = v.iter().sum::<f64>() / n;
+        (v.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1.0)).sqrt() / mean
+    };
+    let peaks: Vec<f64> = same.iter().filter_map(|r| r.smoothed_peak.map(|p| p.0)).collect();
+    let mids: Vec<f64> = same.iter().filter_map(|r| r.stress_at_5_percent).collect();
+    (peaks.len() >= 3 && mids.len() >= 3).then(|| (spread(peaks), spread(mids)))
 }
 
 /// The errors of `r` against `reference` (NaN where either lacks the figure).
@@ -75,7 +107,7 @@ pub fn errors(r: &ProtocolResult, reference: &ProtocolResult) -> ProtocolErrors 
     let band = |r: &ProtocolResult| r.band.as_ref().map(|b| b.inclination_deg);
     let width = |r: &ProtocolResult| r.band.as_ref().and_then(|b| b.width_d50);
     ProtocolErrors {
-        peak_stress: rel(r.peak_stress, reference.peak_stress),
+        peak_stress: opt(r.smoothed_peak.map(|p| p.0), reference.smoothed_peak.map(|p| p.0)),
         stress_at_5_percent: opt(r.stress_at_5_percent, reference.stress_at_5_percent),
         inclination_deg: match (band(r), band(reference)) {
             (Some(a), Some(b)) => (a - b).abs(),
@@ -111,14 +143,14 @@ pub fn write_biaxial_suite(out: &Path, suite: &BiaxialSuite) -> std::io::Result<
     let field = |m: &Option<String>| m.as_deref().map_or(String::new(), |m| m.replace([',', '"', '\n'], " "));
     let opt = |x: Option<f64>| x.map_or(String::new(), |x| x.to_string());
     let mut csv = String::from(
-        "protocol,step_factor,rate_factor,mass_factor,dt_s,strain_rate_per_s,inertial_number,steps,wall_seconds,peak_stress_pa,peak_strain,stress_at_5_percent_pa,friction_deg,dilatancy_deg,roscoe_deg,coulomb_deg,band_inclination_deg,band_width_d50,second_band_inclination_deg,energy_residual,peak_stress_error,stress_at_5_percent_error,inclination_error_deg,width_error,failed\n",
+        "protocol,step_factor,rate_factor,mass_factor,dt_s,strain_rate_per_s,inertial_number,steps,wall_seconds,row_peak_stress_pa,row_peak_strain,smoothed_peak_stress_pa,smoothed_peak_strain,stress_4_to_6_percent_pa,friction_deg,dilatancy_deg,roscoe_deg,coulomb_deg,band_inclination_deg,band_width_d50,second_band_inclination_deg,energy_residual,largest_dt_over_running_critical,peak_stress_error,stress_at_5_percent_error,inclination_error_deg,width_error,failed\n",
     );
     for r in &suite.results {
-        let e = reference.map(|c| errors(r, c)).unwrap_or(ProtocolErrors { peak_stress: f64::NAN, ..Default::default() });
+        let e = reference.map(|c| errors(r, c)).unwrap_or(ProtocolErrors::UNKNOWN);
         let a = r.angles;
         let b = r.band.as_ref();
         csv += &format!(
-            "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}\n",
+            "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}\n",
             r.protocol.label,
             r.protocol.step_factor,
             r.protocol.rate_factor,
@@ -130,6 +162,8 @@ pub fn write_biaxial_suite(out: &Path, suite: &BiaxialSuite) -> std::io::Result<
             r.wall_seconds,
             r.peak_stress,
             r.peak_strain,
+            opt(r.smoothed_peak.map(|p| p.0)),
+            opt(r.smoothed_peak.map(|p| p.1)),
             opt(r.stress_at_5_percent),
             opt(a.map(|a| a.friction_deg)),
             opt(a.map(|a| a.dilatancy_deg)),
@@ -139,6 +173,7 @@ pub fn write_biaxial_suite(out: &Path, suite: &BiaxialSuite) -> std::io::Result<
             opt(b.and_then(|b| b.width_d50)),
             opt(b.and_then(|b| b.more_bands.first()).map(|m| m.inclination_deg)),
             r.residual,
+            r.largest_dt_ratio,
             e.peak_stress,
             e.stress_at_5_percent,
             e.inclination_deg,
@@ -176,27 +211,34 @@ pub fn write_biaxial_suite(out: &Path, suite: &BiaxialSuite) -> std::io::Result<
         })
     };
     let is = |p: &Protocol, step: f64, rate: f64, mass: f64| (p.step_factor, p.rate_factor, p.mass_factor) == (step, rate, mass);
-    let step_knob = |p: &Protocol| p.rate_factor == 1.0 && p.mass_factor == 1.0;
-    let rate_knob = |p: &Protocol| p.step_factor == 1.0 && p.mass_factor == 1.0;
-    let mass_knob = |p: &Protocol| p.step_factor == 1.0 && p.rate_factor == 1.0;
+    let fixed = |p: &Protocol| p.auto_safety.is_none();
+    let step_knob = |p: &Protocol| fixed(p) && p.rate_factor == 1.0 && p.mass_factor == 1.0;
+    let rate_knob = |p: &Protocol| fixed(p) && p.step_factor == 1.0 && p.mass_factor == 1.0;
+    let mass_knob = |p: &Protocol| fixed(p) && p.step_factor == 1.0 && p.rate_factor == 1.0;
+    let auto_knob = |p: &Protocol| p.auto_safety.is_some();
     let mut series = vec![];
     for (what, y, dashed) in [
         ("peak", &(|e: &ProtocolErrors| e.peak_stress) as &dyn Fn(&ProtocolErrors) -> f64, false),
-        ("σ at 5 %", &|e: &ProtocolErrors| e.stress_at_5_percent, true),
+        ("σ 4–6 %", &|e: &ProtocolErrors| e.stress_at_5_percent, true),
     ] {
-        for (name, pick) in [("step", &step_knob as &dyn Fn(&Protocol) -> bool), ("rate", &rate_knob), ("mass", &mass_knob)] {
+        for (name, pick) in [("step", &step_knob as &dyn Fn(&Protocol) -> bool), ("rate", &rate_knob), ("mass", &mass_knob), ("auto", &auto_knob)] {
             if let Some(s) = knob(name, pick, y, dashed) {
                 series.push(Series { label: format!("{what}, {}", s.label), ..s });
             }
         }
     }
-    let chart = Chart {
-        title: "Reduced biaxial test: stress error against the cost of the loading (converged: step x0.5, rate x0.5)".into(),
-        x_label: "log10 wall seconds of the loading (one thread)".into(),
-        y_label: "log10 relative error (solid: peak; dashed: at 5 % strain)".into(),
-        series,
-    };
-    chart.write_png(&out.join("accuracy_biaxial.png")).map_err(|e| std::io::Error::other(e.to_string()))?;
+    let mut files = vec!["accuracy_biaxial.csv".to_string(), "accuracy_biaxial_curves.csv".into()];
+    // Without the converged run (`--only` without it) there are no errors to chart.
+    if reference.is_some() {
+        let chart = Chart {
+            title: "Reduced biaxial test: stress error against the cost of the loading (converged: step x0.5, rate x0.5)".into(),
+            x_label: "log10 wall seconds of the loading (one thread)".into(),
+            y_label: "log10 relative error (solid: peak, 1 % mean; dashed: mean over 4–6 %)".into(),
+            series,
+        };
+        chart.write_png(&out.join("accuracy_biaxial.png")).map_err(|e| std::io::Error::other(e.to_string()))?;
+        files.push("accuracy_biaxial.png".into());
+    }
     let curves_chart = Chart {
         title: "Reduced biaxial test: axial stress against axial strain, each protocol".into(),
         x_label: "axial strain (%)".into(),
@@ -207,15 +249,11 @@ pub fn write_biaxial_suite(out: &Path, suite: &BiaxialSuite) -> std::io::Result<
             .map(|r| Series {
                 label: r.protocol.label.clone(),
                 points: r.rows.iter().map(|m| (100.0 * m.axial_strain, 1e-6 * m.axial_stress)).collect(),
-                dashed: is(&r.protocol, CONVERGED.0, CONVERGED.1, 1.0),
+                dashed: is(&r.protocol, CONVERGED.0, CONVERGED.1, 1.0) && r.protocol.auto_safety.is_none(),
             })
             .collect(),
     };
     curves_chart.write_png(&out.join("accuracy_biaxial_curves.png")).map_err(|e| std::io::Error::other(e.to_string()))?;
-    Ok(vec![
-        "accuracy_biaxial.csv".into(),
-        "accuracy_biaxial_curves.csv".into(),
-        "accuracy_biaxial.png".into(),
-        "accuracy_biaxial_curves.png".into(),
-    ])
+    files.push("accuracy_biaxial_curves.png".into());
+    Ok(files)
 }

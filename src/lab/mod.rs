@@ -7,3 +7,4 @@ pub mod experiment;
 pub mod impact;
 pub mod limits;
 pub mod protocols;
+pub mod rapier_baseline;

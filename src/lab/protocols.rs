@@ -44,14 +44,17 @@ pub struct Protocol {
     pub step_factor: f64,
     /// Strain rate over the scene's, 1.
     pub rate_factor: f64,
-    /// Mass (density) of every free particle over the scene's, 1.
+    /// Mass (density) of every particle over the scene's, 1.
     pub mass_factor: f64,
+    /// `Some(s)`: the step follows the running critical step, Δt = s × it, set at the start
+    /// and at every row, as a scene's `time_step: Auto(s)` does; `step_factor` is then unused.
+    pub auto_safety: Option<f64>,
 }
 
 impl Protocol {
     /// The scene's own protocol.
     pub fn scene() -> Protocol {
-        Protocol { label: "scene".into(), step_factor: 1.0, rate_factor: 1.0, mass_factor: 1.0 }
+        Protocol { label: "scene".into(), step_factor: 1.0, rate_factor: 1.0, mass_factor: 1.0, auto_safety: None }
     }
 }
 
@@ -117,7 +120,7 @@ pub fn prepare(mut sim: Simulation, plan: ExperimentPlan, output_interval: f64) 
 #[derive(Debug, Clone)]
 pub struct ProtocolResult {
     pub protocol: Protocol,
-    /// Time step, s, and strain rate, 1/s, it loaded with.
+    /// Time step, s (the last one, for an automatic step), and strain rate, 1/s, it loaded with.
     pub dt: f64,
     pub strain_rate: f64,
     /// Steps and wall seconds of the loading.
@@ -125,10 +128,15 @@ pub struct ProtocolResult {
     pub wall_seconds: f64,
     /// One row per strain increment ε̇₀ × interval (the scene's rows' increment), from the start.
     pub rows: Vec<Measurement>,
-    /// Largest axial stress over the rows, Pa, and its strain.
+    /// Largest axial stress over the rows, Pa, and its strain: `experiment.json`'s peak. At a
+    /// fast rate it is the start-up spike of the drive's ramp, not the specimen's strength.
     pub peak_stress: f64,
     pub peak_strain: f64,
-    /// Axial stress at 5 % axial strain, Pa, linear between rows; `None` if loading stopped before.
+    /// The specimen's peak: the largest running mean of the axial stress over
+    /// [`SMOOTHING_STRAIN`] of strain, past [`START_STRAIN`], Pa, and its strain ([`smoothed_peak`]).
+    pub smoothed_peak: Option<(f64, f64)>,
+    /// Mean axial stress over the rows within ±1 % of 5 % axial strain, Pa ([`MID_STRAIN`]);
+    /// `None` if loading stopped before 6 %.
     pub stress_at_5_percent: Option<f64>,
     /// Mean inertial number over the rows from the peak on (the quasi-static measure at the
     /// band's formation).
@@ -140,23 +148,36 @@ pub struct ProtocolResult {
     pub band_error: Option<String>,
     /// Energy-balance residual over the loading over the energy supplied in it, 1.
     pub residual: f64,
+    /// Largest Δt over the running critical step ([`Simulation::running_critical_step`]) at the
+    /// rows, 1: where the step stands against the contact network's stability limit.
+    pub largest_dt_ratio: f64,
     /// Why the loading stopped early (the guard, a bad state), if it did.
     pub failed: Option<String>,
     /// The state at the end of loading.
     pub end: SimState,
 }
 
-/// Strain at which [`ProtocolResult::stress_at_5_percent`] is read.
+/// Strain about which [`ProtocolResult::stress_at_5_percent`] is averaged, ± 1 %.
 pub const MID_STRAIN: f64 = 0.05;
+
+/// Width of the running mean of [`smoothed_peak`]: 1 % axial strain, six rows of the shipped
+/// biaxial scenes. One row's stress carries the specimen's stick-slip noise (±5 % at 1 400
+/// grains, measured); the mean over six rows a third of it.
+pub const SMOOTHING_STRAIN: f64 = 0.01;
+
+/// Strain before which rows do not enter [`smoothed_peak`]: five times the drive's ramp
+/// ([`crate::lab::experiment::LOAD_RAMP_STRAIN`], 0.1 %), past the start-up spike that the
+/// platens' acceleration sends through the specimen (0.39 MPa at 0.1 % strain at four times the
+/// shipped rate, twice the specimen's strength).
+pub const START_STRAIN: f64 = 5.0 * crate::lab::experiment::LOAD_RAMP_STRAIN;
 
 /// Loads a copy of `prepared` under `protocol` to the end of the Load stage, on `threads`.
 /// The band is measured on the grains of the specimen's material, `boundary_d50` d50 of the
 /// loaded faces out of the vote.
 pub fn load(prepared: &Prepared, protocol: &Protocol, threads: usize, boundary_d50: f64) -> Result<ProtocolResult, String> {
     let s = protocol.mass_factor;
-    if !(s > 0.0 && s.is_finite() && protocol.step_factor > 0.0 && protocol.step_factor.is_finite() && protocol.rate_factor > 0.0)
-        || !protocol.rate_factor.is_finite()
-    {
+    let positive = |x: f64| x > 0.0 && x.is_finite();
+    if !(positive(s) && positive(protocol.step_factor) && positive(protocol.rate_factor) && protocol.auto_safety.is_none_or(positive)) {
         return Err(format!("protocol {}: every factor must be positive and finite: {protocol:?}", protocol.label));
     }
     let mut state = prepared.state.clone();
@@ -177,6 +198,15 @@ pub fn load(prepared: &Prepared, protocol: &Protocol, threads: usize, boundary_d
     let (t0, step0, e0) = (sim.state.time, sim.state.step, sim.state.energy.clone());
     let started = Instant::now();
     let mut rows = vec![exp.record(&sim.state).measurement];
+    let ratio = |sim: &Simulation| sim.running_critical_step().map_or(0.0, |l| sim.state.dt / l.dt);
+    // An automatic step changes at rows only (deterministic), from the state there.
+    let follow = |sim: &mut Simulation| {
+        if let (Some(safety), Some(limit)) = (protocol.auto_safety, sim.running_critical_step()) {
+            sim.state.dt = safety * limit.dt;
+        }
+    };
+    follow(&mut sim);
+    let mut largest_dt_ratio = ratio(&sim);
     let mut next = 1u64;
     let mut failed = None;
     while !exp.finished && exp.stage().is_some_and(|s| s.kind() == StageKind::Load) {
@@ -187,6 +217,8 @@ pub fn load(prepared: &Prepared, protocol: &Protocol, threads: usize, boundary_d
         exp.after_step(&mut sim, interval);
         if sim.state.time - t0 >= next as f64 * interval - 0.5 * sim.state.dt {
             rows.push(exp.record(&sim.state).measurement);
+            largest_dt_ratio = largest_dt_ratio.max(ratio(&sim));
+            follow(&mut sim);
             next += 1;
         }
     }
@@ -219,13 +251,15 @@ pub fn load(prepared: &Prepared, protocol: &Protocol, threads: usize, boundary_d
         wall_seconds,
         peak_stress: peak.axial_stress,
         peak_strain: peak.axial_strain,
-        stress_at_5_percent: at_strain(&rows, MID_STRAIN),
+        smoothed_peak: smoothed_peak(&rows),
+        stress_at_5_percent: mean_over(&rows, MID_STRAIN - 0.01, MID_STRAIN + 0.01),
         inertial_number,
         angles: StrengthAngles::of(&rows),
         rows,
         band,
         band_error,
         residual,
+        largest_dt_ratio,
         failed,
         end: sim.state,
     })
@@ -255,16 +289,31 @@ fn scale_masses(state: &mut SimState, s: f64) {
     }
 }
 
-/// The axial stress at axial strain `strain`, linear between the two rows around it, Pa.
-pub fn at_strain(rows: &[Measurement], strain: f64) -> Option<f64> {
-    rows.windows(2).find(|w| w[0].axial_strain <= strain && w[1].axial_strain >= strain).map(|w| {
-        let span = w[1].axial_strain - w[0].axial_strain;
-        if span > 0.0 {
-            w[0].axial_stress + (strain - w[0].axial_strain) / span * (w[1].axial_stress - w[0].axial_stress)
-        } else {
-            w[0].axial_stress
-        }
-    })
+/// The mean axial stress of the rows with axial strain in [`from`, `to`], Pa; `None` unless
+/// the rows reach `to`.
+pub fn mean_over(rows: &[Measurement], from: f64, to: f64) -> Option<f64> {
+    if rows.iter().all(|m| m.axial_strain < to) {
+        return None;
+    }
+    let inside: Vec<f64> = rows.iter().filter(|m| m.axial_strain >= from && m.axial_strain <= to).map(|m| m.axial_stress).collect();
+    (!inside.is_empty()).then(|| inside.iter().sum::<f64>() / inside.len() as f64)
+}
+
+/// The largest running mean of the axial stress over [`SMOOTHING_STRAIN`] of strain (each row
+/// past [`START_STRAIN`] with the rows within half of it, those before [`START_STRAIN`] left
+/// out), Pa, and the strain of its centre row; `None` without rows past [`START_STRAIN`].
+pub fn smoothed_peak(rows: &[Measurement]) -> Option<(f64, f64)> {
+    let used: Vec<&Measurement> = rows.iter().filter(|m| m.axial_strain >= START_STRAIN).collect();
+    used.iter()
+        .map(|c| {
+            let near: Vec<f64> = used
+                .iter()
+                .filter(|m| (m.axial_strain - c.axial_strain).abs() <= 0.5 * SMOOTHING_STRAIN)
+                .map(|m| m.axial_stress)
+                .collect();
+            (near.iter().sum::<f64>() / near.len() as f64, c.axial_strain)
+        })
+        .max_by(|a, b| a.0.total_cmp(&b.0))
 }
 
 #[cfg(test)]
@@ -276,10 +325,15 @@ mod tests {
     }
 
     #[test]
-    fn stress_at_a_strain_is_linear_between_the_rows_around_it() {
-        let rows = [row(0.0, 0.0), row(0.04, 4.0), row(0.06, 2.0)];
-        assert_eq!(at_strain(&rows, 0.05), Some(3.0));
-        assert_eq!(at_strain(&rows, 0.04), Some(4.0));
-        assert_eq!(at_strain(&rows, 0.07), None);
+    fn the_smoothed_peak_skips_the_start_up_spike_and_averages_one_percent_of_strain() {
+        // A spike at 0.1 % strain (the drive's start), then a plateau with one noisy row.
+        let mut rows = vec![row(0.0, 0.0), row(0.001, 9.0)];
+        rows.extend((1..=30).map(|k| row(0.001 * f64::from(k) + 0.004, if k == 10 { 3.0 } else { 2.0 })));
+        let (peak, at) = smoothed_peak(&rows).unwrap();
+        // The noisy row at 1.4 % lifts the means of the 11 rows within ±0.5 % of it by 1/11.
+        assert!((peak - (2.0 + 1.0 / 11.0)).abs() < 1e-12, "{peak}");
+        assert!((0.009..=0.019).contains(&at), "{at}");
+        assert_eq!(mean_over(&rows, 0.02, 0.03), Some(2.0));
+        assert_eq!(mean_over(&rows, 0.02, 0.05), None, "the rows end at 3.4 %");
     }
 }

@@ -106,7 +106,7 @@ fn mass_scaling_is_the_strain_rate_in_disguise_and_the_scene_protocol_loads_as_t
     use shearlab::app::runner::{DemSimulation, DemStatus, finish_plugins, headless_app};
     use shearlab::lab::protocols::Protocol;
     let scene = small_biaxial();
-    let p = |label: &str, step, rate, mass| Protocol { label: label.into(), step_factor: step, rate_factor: rate, mass_factor: mass };
+    let p = |label: &str, step, rate, mass| Protocol { label: label.into(), step_factor: step, rate_factor: rate, mass_factor: mass, auto_safety: None };
     let protocols = [Protocol::scene(), p("mass x4", 1.0, 1.0, 4.0), p("rate x2", 1.0, 2.0, 1.0)];
     let suite = biaxial_suite(&scene, &protocols, |_| {}).unwrap();
     let [own, mass, rate] = &suite.results[..] else { panic!("three results") };
@@ -140,4 +140,37 @@ fn mass_scaling_is_the_strain_rate_in_disguise_and_the_scene_protocol_loads_as_t
     assert!(app.world().resource::<DemStatus>().error.is_none());
     let run = &app.world().resource::<DemSimulation>().0.state;
     assert_eq!((run.step, &run.particles.position), (suite.prepared.state.step + own.steps, &own.end.particles.position));
+}
+
+#[test]
+fn rapier_resolves_an_impact_in_one_impulse_and_lets_a_pile_sink_where_soft_contacts_deform_as_glass() {
+    use shearlab::lab::rapier_baseline::{co_t1, impact, pile};
+    let h = co_t1();
+    // CO-T1 (m = 11.7 g, ±10 m/s) with e = 0.5: rapier's contact lasts one step whatever the
+    // step, and its impulse is the momentum change m (1 + e) v that the restitution prescribes
+    // (to rounding), so its "force" impulse/Δt follows the step, not the material.
+    let m = 2800.0 * 4.0 / 3.0 * std::f64::consts::PI * 0.01f64.powi(3);
+    for dt in [1e-3, 1e-5, 1e-7] {
+        let r = impact(dt, 0.5);
+        assert_eq!(r.contact_steps, 1, "{r:?}");
+        assert!((r.peak_force * dt / (m * 1.5 * 10.0) - 1.0).abs() < 1e-9, "{r:?}");
+        assert!((r.rebound - 0.5).abs() < 1e-9, "{r:?}");
+    }
+    // Hertz's contact lasts 40 µs and peaks at 10.7 kN at this speed: no step gives both.
+    assert!((3.9e-5..4.1e-5).contains(&h.duration) && (1.0e4..1.1e4).contains(&h.peak_force), "{h:?}");
+    // A pile of 32 glass grains (r = 0.9–1.1 mm) dropped from a lattice, after 0.15 s. Energy
+    // bounds any glass contact's overlap: it cannot store more than the potential energy the
+    // fall released, W h with W the pile's weight (≤ 32 grains of r = 1.1 mm: 4.4 mN) and h the
+    // lattice's height (≤ 6 mm), so (8/15) E* √R* δ^{5/2} ≤ W h with E* = E/(2(1 − ν²)) = 36 GPa,
+    // R* ≥ 0.45 mm: δ ≤ 5.5e-6 m, 6e-3 of the radius. shearlab's grains keep below it; rapier's
+    // sink far past it: its contacts are its solver's, no material's.
+    let piles = pile(32, 0.15, &[1.0 / 60.0], 5).unwrap();
+    let (rapier, soft) = (&piles[0], &piles[1]);
+    let weight = 32.0 * 2500.0 * 4.0 / 3.0 * std::f64::consts::PI * 1.1e-3f64.powi(3) * 9.81;
+    let (e_star, r_star) = (7.0e10 / (2.0 * (1.0 - 0.04)), 0.45e-3f64);
+    let bound = (15.0 * weight * 6e-3 / (8.0 * e_star * r_star.sqrt())).powf(0.4) / 0.9e-3;
+    assert!(soft.max_overlap_over_radius > 0.0 && soft.max_overlap_over_radius < bound, "{soft:?} bound {bound:e}");
+    assert!(rapier.median_overlap_over_radius > bound, "{rapier:?} bound {bound:e}");
+    // And the soft contacts' forces follow their overlaps (Hertz, up to each pair's own R*).
+    assert!(soft.force_overlap_correlation > 0.95, "{soft:?}");
 }
