@@ -611,7 +611,7 @@ fn run(cli: Cli) -> Result<()> {
             use shearlab::app::accuracy_biaxial::{biaxial_suite, errors, noise_floor, protocols, write_biaxial_suite};
             let scene = shearlab::io::scene::Scene::load(&scene)?;
             let started = std::time::Instant::now();
-            let mut chosen = protocols();
+            let mut chosen = protocols(scene.file.time_step.auto_safety());
             if !only.is_empty() {
                 if let Some(bad) = only.iter().find(|l| !chosen.iter().any(|p| &p.label == *l)) {
                     let labels: Vec<&str> = chosen.iter().map(|p| p.label.as_str()).collect();

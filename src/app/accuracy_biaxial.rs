@@ -27,21 +27,24 @@ pub const AUTO_SAFETY: f64 = 0.9;
 /// The converged run's factors: half the scene's step at half its strain rate.
 pub const CONVERGED: (f64, f64) = (0.5, 0.5);
 
-/// The protocols of the suite: the scene's; its step × 0.5, 1.5, 2; the automatic step at
-/// [`AUTO_SAFETY`] of the running critical step; its rate × 0.5, 2, 4; its masses × 4 (which
-/// must equal rate × 2: [`crate::lab::protocols`]); and the converged run.
-pub fn protocols() -> Vec<Protocol> {
+/// The protocols of the suite for a scene whose step is `scene_auto` (`time_step: Auto(s)`;
+/// `None`: a fixed step): the scene's; its step × 0.5, 1.5, 2 (for an automatic step, the
+/// safety factor × them); the automatic step at [`AUTO_SAFETY`] of the running critical step;
+/// its rate × 0.5, 2, 4; its masses × 4 (which must equal rate × 2: [`crate::lab::protocols`]);
+/// and the converged run.
+pub fn protocols(scene_auto: Option<f64>) -> Vec<Protocol> {
+    let step = |label: &str, k: f64, rate: f64| Protocol { auto_safety: scene_auto.map(|s| s * k), ..protocol(label, k, rate, 1.0) };
     vec![
-        Protocol::scene(),
-        protocol("step x0.5", 0.5, 1.0, 1.0),
-        protocol("step x1.5", 1.5, 1.0, 1.0),
-        protocol("step x2", 2.0, 1.0, 1.0),
+        Protocol::scene(scene_auto),
+        step("step x0.5", 0.5, 1.0),
+        step("step x1.5", 1.5, 1.0),
+        step("step x2", 2.0, 1.0),
         Protocol { auto_safety: Some(AUTO_SAFETY), ..protocol("auto 0.9", 1.0, 1.0, 1.0) },
-        protocol("rate x0.5", 1.0, 0.5, 1.0),
-        protocol("rate x2", 1.0, 2.0, 1.0),
-        protocol("rate x4", 1.0, 4.0, 1.0),
-        protocol("mass x4", 1.0, 1.0, 4.0),
-        protocol("converged", CONVERGED.0, CONVERGED.1, 1.0),
+        step("rate x0.5", 1.0, 0.5),
+        step("rate x2", 1.0, 2.0),
+        step("rate x4", 1.0, 4.0),
+        Protocol { auto_safety: scene_auto, ..protocol("mass x4", 1.0, 1.0, 4.0) },
+        step("converged", CONVERGED.0, CONVERGED.1),
     ]
 }
 
@@ -52,13 +55,9 @@ pub struct BiaxialSuite {
 }
 
 impl BiaxialSuite {
-    /// The converged run's result (the last protocol with [`CONVERGED`]'s factors).
+    /// The converged run's result (the protocol labelled `converged`).
     pub fn converged(&self) -> Option<&ProtocolResult> {
-        self.results.iter().rfind(|r| {
-            (r.protocol.step_factor, r.protocol.rate_factor, r.protocol.mass_factor) == (CONVERGED.0, CONVERGED.1, 1.0)
-                && r.protocol.auto_safety.is_none()
-                && r.failed.is_none()
-        })
+        self.results.iter().rfind(|r| r.protocol.label == "converged" && r.failed.is_none())
     }
 }
 
@@ -124,7 +123,7 @@ pub fn biaxial_suite(scene: &Scene, protocols: &[Protocol], mut progress: impl F
     let plan = plan.ok_or_else(|| format!("{}: the scene has no stages to load", scene.path.display()))?;
     sim.set_guard_window((scene.output_interval() / sim.state.dt).round() as u64);
     progress("preparation");
-    let prepared = prepare(sim, plan, scene.output_interval())?;
+    let prepared = prepare(sim, plan, scene.output_interval(), scene.file.time_step.auto_safety())?;
     let mut results = vec![];
     for p in protocols {
         progress(&p.label);
@@ -210,12 +209,11 @@ pub fn write_biaxial_suite(out: &Path, suite: &BiaxialSuite) -> std::io::Result<
             dashed,
         })
     };
-    let is = |p: &Protocol, step: f64, rate: f64, mass: f64| (p.step_factor, p.rate_factor, p.mass_factor) == (step, rate, mass);
-    let fixed = |p: &Protocol| p.auto_safety.is_none();
+    let fixed = |p: &Protocol| p.label != "auto 0.9";
     let step_knob = |p: &Protocol| fixed(p) && p.rate_factor == 1.0 && p.mass_factor == 1.0;
     let rate_knob = |p: &Protocol| fixed(p) && p.step_factor == 1.0 && p.mass_factor == 1.0;
     let mass_knob = |p: &Protocol| fixed(p) && p.step_factor == 1.0 && p.rate_factor == 1.0;
-    let auto_knob = |p: &Protocol| p.auto_safety.is_some();
+    let auto_knob = |p: &Protocol| p.label == "auto 0.9";
     let mut series = vec![];
     for (what, y, dashed) in [
         ("peak", &(|e: &ProtocolErrors| e.peak_stress) as &dyn Fn(&ProtocolErrors) -> f64, false),
@@ -249,7 +247,7 @@ pub fn write_biaxial_suite(out: &Path, suite: &BiaxialSuite) -> std::io::Result<
             .map(|r| Series {
                 label: r.protocol.label.clone(),
                 points: r.rows.iter().map(|m| (100.0 * m.axial_strain, 1e-6 * m.axial_stress)).collect(),
-                dashed: is(&r.protocol, CONVERGED.0, CONVERGED.1, 1.0) && r.protocol.auto_safety.is_none(),
+                dashed: r.protocol.label == "converged",
             })
             .collect(),
     };

@@ -46,15 +46,17 @@ pub struct Protocol {
     pub rate_factor: f64,
     /// Mass (density) of every particle over the scene's, 1.
     pub mass_factor: f64,
-    /// `Some(s)`: the step follows the running critical step, Δt = s × it, set at the start
-    /// and at every row, as a scene's `time_step: Auto(s)` does; `step_factor` is then unused.
+    /// `Some(s)`: the step follows the running critical step, Δt = s × it, set at every row
+    /// (from the first, at most one interval into the loading) as a scene's `time_step: Auto(s)`
+    /// does; `step_factor` is then unused.
     pub auto_safety: Option<f64>,
 }
 
 impl Protocol {
-    /// The scene's own protocol.
-    pub fn scene() -> Protocol {
-        Protocol { label: "scene".into(), step_factor: 1.0, rate_factor: 1.0, mass_factor: 1.0, auto_safety: None }
+    /// The protocol of a scene whose step is `auto_safety` = `time_step: Auto(s)` (`None`: a
+    /// fixed step).
+    pub fn scene(auto_safety: Option<f64>) -> Protocol {
+        Protocol { label: "scene".into(), step_factor: 1.0, rate_factor: 1.0, mass_factor: 1.0, auto_safety }
     }
 }
 
@@ -66,6 +68,11 @@ pub struct Prepared {
     experiment: Experiment,
     /// The scene's output interval, s: rows come at its strain increment, ε̇ × interval.
     pub output_interval: f64,
+    /// The time of the runner's next row after the start of loading, s.
+    next_row: f64,
+    /// The scene's `time_step: Auto(s)`, if it has one: the step set to s × the running
+    /// critical step at every row, as the runner does.
+    pub auto_safety: Option<f64>,
     /// The scene's nominal strain rate of the loading, 1/s (signed: compression positive).
     pub strain_rate: f64,
     /// Steps and wall seconds the preparation took.
@@ -73,9 +80,11 @@ pub struct Prepared {
     pub wall_seconds: f64,
 }
 
-/// Runs every stage before the loading stage of `plan` on `sim` (as the runner does: a step,
-/// then [`Experiment::after_step`]) and keeps the state where loading starts.
-pub fn prepare(mut sim: Simulation, plan: ExperimentPlan, output_interval: f64) -> Result<Prepared, String> {
+/// Runs every stage before the loading stage of `plan` on `sim` as the runner does (a step,
+/// then [`Experiment::after_step`]; at each row of the clock `output_interval` an experiment
+/// row and, with `auto_safety` = `Some(s)`, the step set to s × the running critical step) and
+/// keeps the state where loading starts.
+pub fn prepare(mut sim: Simulation, plan: ExperimentPlan, output_interval: f64, auto_safety: Option<f64>) -> Result<Prepared, String> {
     let strain_rate = plan
         .stages
         .iter()
@@ -95,6 +104,7 @@ pub fn prepare(mut sim: Simulation, plan: ExperimentPlan, output_interval: f64) 
             return Err("the experiment finished before its Load stage".into());
         }
         if sim.state.time >= next_row - 0.5 * sim.state.dt {
+            follow_running_step(&mut sim, auto_safety);
             exp.record(&sim.state);
             while sim.state.time >= next_row - 0.5 * sim.state.dt {
                 next_row += output_interval;
@@ -112,8 +122,18 @@ pub fn prepare(mut sim: Simulation, plan: ExperimentPlan, output_interval: f64) 
         state: sim.state,
         experiment: exp,
         output_interval,
+        next_row,
+        auto_safety,
         strain_rate,
     })
+}
+
+/// `time_step: Auto(s)`: the step set to s × the running critical step (the runner does it at
+/// each output row, from the state there); nothing without `safety`.
+fn follow_running_step(sim: &mut Simulation, safety: Option<f64>) {
+    if let (Some(safety), Some(limit)) = (safety, sim.running_critical_step()) {
+        sim.state.dt = safety * limit.dt;
+    }
 }
 
 /// What one protocol's loading gave.
@@ -192,22 +212,26 @@ pub fn load(prepared: &Prepared, protocol: &Protocol, threads: usize, boundary_d
     exp.rescale_time(root);
     let rate = prepared.strain_rate * protocol.rate_factor;
     exp.set_strain_rate(&mut sim, rate)?;
-    // Rows at the scene's strain increment; the guard checks over one row.
+    // Rows at the scene's strain increment and in the phase of its rows (the strain the runner's
+    // next row comes at): the scene's own protocol takes its rows, hence its automatic step's
+    // changes, at the runner's steps. The guard checks over one row.
     let interval = prepared.output_interval / protocol.rate_factor;
+    let same_clock = protocol.rate_factor == 1.0 && s == 1.0;
+    let mut row_time =
+        if same_clock { prepared.next_row } else { sim.state.time + (prepared.next_row - prepared.state.time) / protocol.rate_factor };
     sim.set_guard_window((interval / sim.state.dt).round() as u64);
-    let (t0, step0, e0) = (sim.state.time, sim.state.step, sim.state.energy.clone());
+    let (step0, e0) = (sim.state.step, sim.state.energy.clone());
     let started = Instant::now();
+    // A row due where loading starts (the preparation ended on it) is taken before the first step.
+    if sim.state.time >= row_time - 0.5 * sim.state.dt {
+        follow_running_step(&mut sim, protocol.auto_safety);
+        while sim.state.time >= row_time - 0.5 * sim.state.dt {
+            row_time += interval;
+        }
+    }
     let mut rows = vec![exp.record(&sim.state).measurement];
     let ratio = |sim: &Simulation| sim.running_critical_step().map_or(0.0, |l| sim.state.dt / l.dt);
-    // An automatic step changes at rows only (deterministic), from the state there.
-    let follow = |sim: &mut Simulation| {
-        if let (Some(safety), Some(limit)) = (protocol.auto_safety, sim.running_critical_step()) {
-            sim.state.dt = safety * limit.dt;
-        }
-    };
-    follow(&mut sim);
     let mut largest_dt_ratio = ratio(&sim);
-    let mut next = 1u64;
     let mut failed = None;
     while !exp.finished && exp.stage().is_some_and(|s| s.kind() == StageKind::Load) {
         if let Err(e) = sim.step() {
@@ -215,11 +239,14 @@ pub fn load(prepared: &Prepared, protocol: &Protocol, threads: usize, boundary_d
             break;
         }
         exp.after_step(&mut sim, interval);
-        if sim.state.time - t0 >= next as f64 * interval - 0.5 * sim.state.dt {
-            rows.push(exp.record(&sim.state).measurement);
+        if sim.state.time >= row_time - 0.5 * sim.state.dt && !exp.finished {
+            // An automatic step changes at rows only (deterministic), from the state there.
             largest_dt_ratio = largest_dt_ratio.max(ratio(&sim));
-            follow(&mut sim);
-            next += 1;
+            follow_running_step(&mut sim, protocol.auto_safety);
+            rows.push(exp.record(&sim.state).measurement);
+            while sim.state.time >= row_time - 0.5 * sim.state.dt {
+                row_time += interval;
+            }
         }
     }
     if failed.is_none() && rows.last().is_none_or(|m| m.axial_strain != exp.last().axial_strain) {

@@ -107,7 +107,11 @@ fn mass_scaling_is_the_strain_rate_in_disguise_and_the_scene_protocol_loads_as_t
     use shearlab::lab::protocols::Protocol;
     let scene = small_biaxial();
     let p = |label: &str, step, rate, mass| Protocol { label: label.into(), step_factor: step, rate_factor: rate, mass_factor: mass, auto_safety: None };
-    let protocols = [Protocol::scene(), p("mass x4", 1.0, 1.0, 4.0), p("rate x2", 1.0, 2.0, 1.0)];
+    // The scene's own protocol follows its `time_step: Auto(0.9)`; the pair compared for the
+    // scaling keeps the step of the start of loading (× √s for the masses).
+    let auto = scene.file.time_step.auto_safety();
+    assert!(auto.is_some(), "the shipped scene's step is automatic");
+    let protocols = [Protocol::scene(auto), p("mass x4", 1.0, 1.0, 4.0), p("rate x2", 1.0, 2.0, 1.0)];
     let suite = biaxial_suite(&scene, &protocols, |_| {}).unwrap();
     let [own, mass, rate] = &suite.results[..] else { panic!("three results") };
     for r in &suite.results {
