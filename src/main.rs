@@ -627,7 +627,21 @@ fn run(cli: Cli) -> Result<()> {
             println!("preparation: {} steps, {:.1} s; loading from t = {:.4e} s", p.steps, p.wall_seconds, p.state.time);
             println!(
                 "{:<11} {:>9} {:>9} {:>8} {:>8} {:>7} {:>9} {:>9} {:>7} {:>7} {:>9} {:>7} {:>8} {:>8} {:>6}  failed",
-                "protocol", "dt [s]", "I", "steps", "wall s", "row pk", "peak MPa", "4-6% MPa", "band°", "w d50", "residual", "dt/crit", "err pk", "err 5%", "Δ°"
+                "protocol",
+                "dt [s]",
+                "I",
+                "steps",
+                "wall s",
+                "row pk",
+                "peak MPa",
+                "4-6% MPa",
+                "band°",
+                "w d50",
+                "residual",
+                "dt/crit",
+                "err pk",
+                "err 5%",
+                "Δ°"
             );
             let reference = suite.converged();
             for r in &suite.results {
@@ -653,9 +667,7 @@ fn run(cli: Cli) -> Result<()> {
                 );
             }
             if let Some((peak, mid)) = noise_floor(&suite) {
-                println!(
-                    "noise floor (relative sd over the step series, one inertial number): peak {peak:.4}, stress at 4-6 % {mid:.4}"
-                );
+                println!("noise floor (relative sd over the step series, one inertial number): peak {peak:.4}, stress at 4-6 % {mid:.4}");
             }
             let files = write_biaxial_suite(&out, &suite).with_context(|| format!("writing into {}", out.display()))?;
             println!("wrote {} into {}", files.join(", "), out.display());
@@ -666,14 +678,19 @@ fn run(cli: Cli) -> Result<()> {
             let s = rapier_suite().map_err(anyhow::Error::msg)?;
             let h = shearlab::lab::rapier_baseline::co_t1();
             println!("CO-T1 under rapier's impulse solver (Hertz: t_c = {:.3e} s, F_max = {:.4e} N)", h.duration, h.peak_force);
-            println!("{:>10} {:>5} {:>7} {:>11} {:>11} {:>8} {:>9} {:>9}", "dt [s]", "e", "steps", "t_c [s]", "F_max [N]", "rebound", "err t_c", "err F");
+            println!(
+                "{:>10} {:>5} {:>7} {:>11} {:>11} {:>8} {:>9} {:>9}",
+                "dt [s]", "e", "steps", "t_c [s]", "F_max [N]", "rebound", "err t_c", "err F"
+            );
             for r in &s.impacts {
                 println!(
                     "{:>10.3e} {:>5} {:>7} {:>11.3e} {:>11.4e} {:>8.4} {:>9.2e} {:>9.2e}",
                     r.dt, r.restitution, r.contact_steps, r.duration, r.peak_force, r.rebound, r.duration_error, r.peak_force_error
                 );
             }
-            println!("\nPile: supports' load / weight, kinetic / (weight r), force–overlap rank correlation, median and deepest overlap / r");
+            println!(
+                "\nPile: supports' load / weight, kinetic / (weight r), force–overlap rank correlation, median and deepest overlap / r"
+            );
             for p in &s.pile {
                 println!(
                     "{:<24} dt {:.3e} s, {:>8} steps, {:>7.2} s wall: supports {:.4} (floor {:.4}), kinetic {:.2e}, {} contacts, correlation {:.3}, overlap {:.2e} / {:.2e}",

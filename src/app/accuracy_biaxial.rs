@@ -219,7 +219,9 @@ pub fn write_biaxial_suite(out: &Path, suite: &BiaxialSuite) -> std::io::Result<
         ("peak", &(|e: &ProtocolErrors| e.peak_stress) as &dyn Fn(&ProtocolErrors) -> f64, false),
         ("σ 4–6 %", &|e: &ProtocolErrors| e.stress_at_5_percent, true),
     ] {
-        for (name, pick) in [("step", &step_knob as &dyn Fn(&Protocol) -> bool), ("rate", &rate_knob), ("mass", &mass_knob), ("auto", &auto_knob)] {
+        for (name, pick) in
+            [("step", &step_knob as &dyn Fn(&Protocol) -> bool), ("rate", &rate_knob), ("mass", &mass_knob), ("auto", &auto_knob)]
+        {
             if let Some(s) = knob(name, pick, y, dashed) {
                 series.push(Series { label: format!("{what}, {}", s.label), ..s });
             }

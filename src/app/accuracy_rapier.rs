@@ -83,7 +83,11 @@ pub fn write_rapier_suite(out: &Path, s: &RapierSuite) -> std::io::Result<Vec<St
         x_label: "log10 time step Δt (s)".into(),
         y_label: "log10 duration (s) / peak force (N)".into(),
         series: vec![
-            Series { label: "rapier: contact duration".into(), points: elastic.iter().map(|r| (lg(r.dt), lg(r.duration))).collect(), dashed: false },
+            Series {
+                label: "rapier: contact duration".into(),
+                points: elastic.iter().map(|r| (lg(r.dt), lg(r.duration))).collect(),
+                dashed: false,
+            },
             Series { label: "Hertz t_c = 48 µs".into(), points: vec![(span.0, lg(h.duration)), (span.1, lg(h.duration))], dashed: true },
             Series {
                 label: "rapier: peak impulse / Δt".into(),

@@ -333,11 +333,8 @@ pub fn smoothed_peak(rows: &[Measurement]) -> Option<(f64, f64)> {
     let used: Vec<&Measurement> = rows.iter().filter(|m| m.axial_strain >= START_STRAIN).collect();
     used.iter()
         .map(|c| {
-            let near: Vec<f64> = used
-                .iter()
-                .filter(|m| (m.axial_strain - c.axial_strain).abs() <= 0.5 * SMOOTHING_STRAIN)
-                .map(|m| m.axial_stress)
-                .collect();
+            let near: Vec<f64> =
+                used.iter().filter(|m| (m.axial_strain - c.axial_strain).abs() <= 0.5 * SMOOTHING_STRAIN).map(|m| m.axial_stress).collect();
             (near.iter().sum::<f64>() / near.len() as f64, c.axial_strain)
         })
         .max_by(|a, b| a.0.total_cmp(&b.0))

@@ -305,10 +305,15 @@ fn rapier_pile(grains: &[(Vector3<f64>, f64)], side: f64, duration: f64, rapier_
     let started = Instant::now();
     let mut w = world(rapier_dt, g, 2.0 * mean_r);
     let t = side;
-    let floor = w.insert(RigidBodyBuilder::fixed().translation(Vector::new(0.5 * side, 0.5 * side, -t)), ColliderBuilder::cuboid(side, side, t)).1;
+    let floor =
+        w.insert(RigidBodyBuilder::fixed().translation(Vector::new(0.5 * side, 0.5 * side, -t)), ColliderBuilder::cuboid(side, side, t)).1;
     let mut fixed = vec![floor];
-    for (x, y, hx, hy) in [(-t, 0.5 * side, t, side), (side + t, 0.5 * side, t, side), (0.5 * side, -t, side, t), (0.5 * side, side + t, side, t)] {
-        fixed.push(w.insert(RigidBodyBuilder::fixed().translation(Vector::new(x, y, 2.0 * side)), ColliderBuilder::cuboid(hx, hy, 4.0 * side)).1);
+    for (x, y, hx, hy) in
+        [(-t, 0.5 * side, t, side), (side + t, 0.5 * side, t, side), (0.5 * side, -t, side, t), (0.5 * side, side + t, side, t)]
+    {
+        fixed.push(
+            w.insert(RigidBodyBuilder::fixed().translation(Vector::new(x, y, 2.0 * side)), ColliderBuilder::cuboid(hx, hy, 4.0 * side)).1,
+        );
     }
     let handles: Vec<(RigidBodyHandle, ColliderHandle)> = grains
         .iter()

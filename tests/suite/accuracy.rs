@@ -106,7 +106,13 @@ fn mass_scaling_is_the_strain_rate_in_disguise_and_the_scene_protocol_loads_as_t
     use shearlab::app::runner::{DemSimulation, DemStatus, finish_plugins, headless_app};
     use shearlab::lab::protocols::Protocol;
     let scene = small_biaxial();
-    let p = |label: &str, step, rate, mass| Protocol { label: label.into(), step_factor: step, rate_factor: rate, mass_factor: mass, auto_safety: None };
+    let p = |label: &str, step, rate, mass| Protocol {
+        label: label.into(),
+        step_factor: step,
+        rate_factor: rate,
+        mass_factor: mass,
+        auto_safety: None,
+    };
     // The scene's own protocol follows its `time_step: Auto(0.9)`; the pair compared for the
     // scaling keeps the step of the start of loading (× √s for the masses).
     let auto = scene.file.time_step.auto_safety();

@@ -11,7 +11,7 @@ use std::path::PathBuf;
 
 use bevy::prelude::App;
 use nalgebra::{Matrix3, Vector3};
-use shearlab::analysis::band::{BandInput, BandParams, BandReport, BandSearch, detect_band};
+use shearlab::analysis::band::{BandInput, BandParams, BandReport, BandSearch, detect_band, detect_bands};
 use shearlab::analysis::homogenisation::{RevRow, rev_rows};
 use shearlab::analysis::specimen_band::BandScore;
 use shearlab::analysis::study::{Band, Selection, Side};
@@ -318,10 +318,15 @@ fn unbonded_biaxial_localises_by_six_percent_strain_in_rotations_dissipation_and
     );
     assert!(by_rotation.localisation.localised, "rotations not in a band: {:?}", by_rotation.localisation);
     assert!(by_dissipation.localisation.localised, "dissipation not in a band: {:?}", by_dissipation.localisation);
-    // `shearlab band --score rotation --boundary-d50 2` is this measure.
+    // `shearlab band --score rotation --boundary-d50 2` is this measure, as the conjugate pair
+    // it reports: its first band is `detect_bands`' (which refines each band without the grains
+    // near the other, so it equals `detect_band`'s only where one band is found).
     let out = root().join("target/test-out/biaxial-unbonded-band/band_cli");
     let (summary, _) = shearlab::io::band_files::analyse_band(&reference, st, 0, true, &out, BandScore::Rotation, 2.0).unwrap();
-    assert_eq!(summary.localisation.ratio, by_rotation.localisation.ratio, "{summary:?}");
+    let input = BandInput { positions: &p.position, rotations: &rotation, radii: &p.radius, include: Some(&include), indicator: None };
+    let pair = detect_bands(&input, &params, shearlab::analysis::specimen_band::MAX_BANDS).unwrap();
+    assert_eq!(summary.localisation.ratio, pair[0].localisation.ratio, "{summary:?}");
+    assert_eq!(summary.more_bands.len() + 1, pair.len(), "{summary:?}");
     // The run's own record: the band on the local shear strain (the default marker of an
     // unbonded specimen) is localised too, and the friction and dilatancy at the peak are those
     // of a dense frictional packing: 0 < ψ < φ (Rowe's stress–dilatancy: a positive critical-
