@@ -80,12 +80,13 @@ impl ProtocolErrors {
 
 /// The noise floor of one realisation: the relative sample standard deviation of the smoothed
 /// peak and of the mean stress at 4–6 % over the protocols at the scene's rate and masses (the
-/// step series: the same inertial number, so the same physics, stepped along other rounding
-/// paths of a chaotic packing); `None` with fewer than three.
+/// step series and the automatic step, the converged run's half rate excluded: the same
+/// inertial number, so the same physics, stepped along other rounding paths of a chaotic
+/// packing); `None` with fewer than three.
 pub fn noise_floor(suite: &BiaxialSuite) -> Option<(f64, f64)> {
+    // The automatic step too: the same physics at another step.
     let same: Vec<&ProtocolResult> =
         suite.results.iter().filter(|r| r.protocol.rate_factor == 1.0 && r.protocol.mass_factor == 1.0 && r.failed.is_none()).collect();
-    // (the automatic step too: the same physics at another step)
     let spread = |v: Vec<f64>| {
         let n = v.len() as f64;
         let mean = v.iter().sum::<f64>() / n;

@@ -30,6 +30,12 @@ pub fn rapier_suite() -> Result<RapierSuite, String> {
     Ok(RapierSuite { impacts, pile: pile(n, duration, &PILE_RAPIER_STEPS, seed)? })
 }
 
+/// One CSV line of `fields`.
+fn row(fields: &[&dyn std::fmt::Display]) -> String {
+    let cells: Vec<String> = fields.iter().map(|f| f.to_string()).collect();
+    cells.join(",") + "\n"
+}
+
 /// Writes `accuracy_rapier_impact.csv`, `accuracy_rapier_pile.csv` and the chart
 /// `accuracy_rapier.png` (rapier's contact duration and peak force against Δt, beside Hertz's)
 /// into `out`, atomically; returns the names.
@@ -39,39 +45,37 @@ pub fn write_rapier_suite(out: &Path, s: &RapierSuite) -> std::io::Result<Vec<St
         "dt_s,hertz_duration_over_dt,restitution,contact_steps,duration_s,peak_force_n,rebound,duration_error,peak_force_error,wall_seconds\n",
     );
     for r in &s.impacts {
-        csv += &format!(
-            "{},{},{},{},{},{},{},{},{},{}\n",
-            r.dt,
-            r.steps_per_hertz_contact,
-            r.restitution,
-            r.contact_steps,
-            r.duration,
-            r.peak_force,
-            r.rebound,
-            r.duration_error,
-            r.peak_force_error,
-            r.wall_seconds
-        );
+        csv += &row(&[
+            &r.dt,
+            &r.steps_per_hertz_contact,
+            &r.restitution,
+            &r.contact_steps,
+            &r.duration,
+            &r.peak_force,
+            &r.rebound,
+            &r.duration_error,
+            &r.peak_force_error,
+            &r.wall_seconds,
+        ]);
     }
     write_atomic(&out.join("accuracy_rapier_impact.csv"), csv.as_bytes())?;
     let mut pile = String::from(
         "engine,dt_s,steps,wall_seconds,floor_over_weight,support_over_weight,kinetic_over_weight_radius,contacts,force_overlap_rank_correlation,median_overlap_over_radius,max_overlap_over_radius\n",
     );
     for p in &s.pile {
-        pile += &format!(
-            "{},{},{},{},{},{},{},{},{},{},{}\n",
-            p.engine,
-            p.dt,
-            p.steps,
-            p.wall_seconds,
-            p.floor_over_weight,
-            p.support_over_weight,
-            p.kinetic_over_weight_radius,
-            p.contacts,
-            p.force_overlap_correlation,
-            p.median_overlap_over_radius,
-            p.max_overlap_over_radius
-        );
+        pile += &row(&[
+            &p.engine,
+            &p.dt,
+            &p.steps,
+            &p.wall_seconds,
+            &p.floor_over_weight,
+            &p.support_over_weight,
+            &p.kinetic_over_weight_radius,
+            &p.contacts,
+            &p.force_overlap_correlation,
+            &p.median_overlap_over_radius,
+            &p.max_overlap_over_radius,
+        ]);
     }
     write_atomic(&out.join("accuracy_rapier_pile.csv"), pile.as_bytes())?;
     let h = co_t1();
