@@ -350,14 +350,16 @@ mod tests {
 
     #[test]
     fn the_smoothed_peak_skips_the_start_up_spike_and_averages_one_percent_of_strain() {
-        // A spike at 0.1 % strain (the drive's start), then a plateau with one noisy row.
+        // A spike at 0.1 % strain (the drive's start), then a plateau with one noisy row, rows
+        // 0.15 % apart: ±0.5 % holds three rows either side, with no row at the window's edge.
         let mut rows = vec![row(0.0, 0.0), row(0.001, 9.0)];
-        rows.extend((1..=30).map(|k| row(0.001 * f64::from(k) + 0.004, if k == 10 { 3.0 } else { 2.0 })));
+        rows.extend((1..=30).map(|k| row(0.0015 * f64::from(k) + 0.004, if k == 10 { 3.0 } else { 2.0 })));
         let (peak, at) = smoothed_peak(&rows).unwrap();
-        // The noisy row at 1.4 % lifts the means of the 11 rows within ±0.5 % of it by 1/11.
-        assert!((peak - (2.0 + 1.0 / 11.0)).abs() < 1e-12, "{peak}");
-        assert!((0.009..=0.019).contains(&at), "{at}");
+        // The noisy row at 1.9 % lifts the means of the 7 rows within ±0.45 % of it by 1/7; the
+        // spike (past the start-up cut it would lift them by 7/7) is left out.
+        assert!((peak - (2.0 + 1.0 / 7.0)).abs() < 1e-12, "{peak}");
+        assert!((0.014..=0.024).contains(&at), "{at}");
         assert_eq!(mean_over(&rows, 0.02, 0.03), Some(2.0));
-        assert_eq!(mean_over(&rows, 0.02, 0.05), None, "the rows end at 3.4 %");
+        assert_eq!(mean_over(&rows, 0.02, 0.05), None, "the rows end at 4.9 %");
     }
 }
