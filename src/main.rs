@@ -676,7 +676,7 @@ fn run(cli: Cli) -> Result<()> {
         Command::Accuracy { suite: AccuracySuite::Rapier, out, .. } => {
             use shearlab::app::accuracy_rapier::{rapier_suite, write_rapier_suite};
             let s = rapier_suite().map_err(anyhow::Error::msg)?;
-            let h = shearlab::lab::rapier_baseline::co_t1();
+            let h = shearlab::lab::impact::co_t1::analytic();
             println!("CO-T1 under rapier's impulse solver (Hertz: t_c = {:.3e} s, F_max = {:.4e} N)", h.duration, h.peak_force);
             println!(
                 "{:>10} {:>5} {:>7} {:>11} {:>11} {:>8} {:>9} {:>9}",

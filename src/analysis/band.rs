@@ -883,7 +883,11 @@ fn make_profile(d: &[f64], score: &[f64], rot: &[f64], b: f64, d50: f64, min_cou
     Ok(bins.collect())
 }
 
-fn median(mut v: Vec<f64>) -> f64 {
+/// The median of `v`; NaN when it is empty.
+pub fn median(mut v: Vec<f64>) -> f64 {
+    if v.is_empty() {
+        return f64::NAN;
+    }
     v.sort_by(f64::total_cmp);
     let m = v.len() / 2;
     if v.len() % 2 == 1 { v[m] } else { (v[m - 1] + v[m]) / 2.0 }

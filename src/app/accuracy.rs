@@ -29,7 +29,9 @@ use crate::dem::state::DashpotScheme;
 use crate::dem::{SimState, Simulation};
 use crate::io::atomic::write_atomic;
 use crate::io::chart::{Chart, Series};
-use crate::lab::impact::{HertzImpact, Impact, pair_force, pair_overlap, record_impact};
+pub use crate::lab::impact::co_t1::analytic;
+use crate::lab::impact::co_t1::{DENSITY, POISSON, RADIUS, SPEED, YOUNGS, mass};
+use crate::lab::impact::{Impact, pair_force, pair_overlap, record_impact};
 
 /// Steps per contact of the reference run of a damped series.
 pub const REFERENCE_STEPS: f64 = 4000.0;
@@ -90,23 +92,6 @@ pub struct ImpactRow {
     /// Why the run failed (the guard stopped it, or the contact never ended); the errors are
     /// then NaN: the method fails at this step.
     pub failed: Option<String>,
-}
-
-/// CO-T1-glass: sphere radius m, Young's modulus Pa, Poisson ratio, density kg/m³, speed of
-/// each sphere m/s.
-const RADIUS: f64 = 0.01;
-const YOUNGS: f64 = 4.8e10;
-const POISSON: f64 = 0.2;
-const DENSITY: f64 = 2800.0;
-const SPEED: f64 = 10.0;
-
-fn mass() -> f64 {
-    DENSITY * 4.0 / 3.0 * std::f64::consts::PI * RADIUS.powi(3)
-}
-
-/// The analytic impact of CO-T1: E* = E/(2(1 − ν²)), R* = r/2, m* = m/2, v = 2 × 10 m/s.
-pub fn analytic() -> HertzImpact {
-    HertzImpact::new(YOUNGS / (2.0 * (1.0 - POISSON * POISSON)), 0.5 * RADIUS, 0.5 * mass(), 2.0 * SPEED)
 }
 
 fn state(method: ImpactMethod, dt: f64) -> SimState {

@@ -6,7 +6,8 @@ use std::path::Path;
 
 use crate::io::atomic::write_atomic;
 use crate::io::chart::{Chart, Series};
-use crate::lab::rapier_baseline::{PileResult, RapierImpact, co_t1, impact, pile};
+use crate::lab::impact::co_t1;
+use crate::lab::rapier_baseline::{PileResult, RapierImpact, impact, pile};
 
 /// Steps of the impact sweep, s: a game's 1/60 s down to a hundredth of Hertz's t_c (48 µs).
 pub const RAPIER_STEPS: [f64; 7] = [1.0 / 60.0, 1e-3, 1e-4, 1e-5, 1e-6, 1e-7, 1e-8];
@@ -78,7 +79,7 @@ pub fn write_rapier_suite(out: &Path, s: &RapierSuite) -> std::io::Result<Vec<St
         ]);
     }
     write_atomic(&out.join("accuracy_rapier_pile.csv"), pile.as_bytes())?;
-    let h = co_t1();
+    let h = co_t1::analytic();
     let lg = |x: f64| if x > 0.0 && x.is_finite() { x.log10() } else { f64::NAN };
     let elastic: Vec<&RapierImpact> = s.impacts.iter().filter(|r| r.restitution == 1.0).collect();
     let span = (lg(RAPIER_STEPS[RAPIER_STEPS.len() - 1]), lg(RAPIER_STEPS[0]));

@@ -120,3 +120,29 @@ mod tests {
         assert!((h.duration / 4.03395e-5 - 1.0).abs() < 2e-6, "{h:?}");
     }
 }
+
+/// Chung & Ooi's test 1, verification case CO-T1-glass: two glass spheres meeting head-on,
+/// the impact `shearlab accuracy --suite impact` sweeps and `--suite rapier` hands to rapier.
+pub mod co_t1 {
+    use super::HertzImpact;
+
+    /// Sphere radius, m.
+    pub const RADIUS: f64 = 0.01;
+    /// Young's modulus, Pa, and Poisson ratio.
+    pub const YOUNGS: f64 = 4.8e10;
+    pub const POISSON: f64 = 0.2;
+    /// Density, kg/m³.
+    pub const DENSITY: f64 = 2800.0;
+    /// Speed of each sphere, m/s.
+    pub const SPEED: f64 = 10.0;
+
+    /// One sphere's mass, kg.
+    pub fn mass() -> f64 {
+        DENSITY * 4.0 / 3.0 * std::f64::consts::PI * RADIUS.powi(3)
+    }
+
+    /// The analytic impact: E* = E/(2(1 − ν²)), R* = r/2, m* = m/2, v = 2 × 10 m/s.
+    pub fn analytic() -> HertzImpact {
+        HertzImpact::new(YOUNGS / (2.0 * (1.0 - POISSON * POISSON)), 0.5 * RADIUS, 0.5 * mass(), 2.0 * SPEED)
+    }
+}

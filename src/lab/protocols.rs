@@ -129,11 +129,15 @@ pub fn prepare(mut sim: Simulation, plan: ExperimentPlan, output_interval: f64, 
 }
 
 /// `time_step: Auto(s)`: the step set to s × the running critical step (the runner does it at
-/// each output row, from the state there); nothing without `safety`.
-fn follow_running_step(sim: &mut Simulation, safety: Option<f64>) {
-    if let (Some(safety), Some(limit)) = (safety, sim.running_critical_step()) {
+/// each output row, from the state there); nothing without `safety`. Returns Δt over the
+/// running critical step before the change (0 without an estimate).
+fn follow_running_step(sim: &mut Simulation, safety: Option<f64>) -> f64 {
+    let Some(limit) = sim.running_critical_step() else { return 0.0 };
+    let ratio = sim.state.dt / limit.dt;
+    if let Some(safety) = safety {
         sim.state.dt = safety * limit.dt;
     }
+    ratio
 }
 
 /// What one protocol's loading gave.
@@ -230,8 +234,7 @@ pub fn load(prepared: &Prepared, protocol: &Protocol, threads: usize, boundary_d
         }
     }
     let mut rows = vec![exp.record(&sim.state).measurement];
-    let ratio = |sim: &Simulation| sim.running_critical_step().map_or(0.0, |l| sim.state.dt / l.dt);
-    let mut largest_dt_ratio = ratio(&sim);
+    let mut largest_dt_ratio = sim.running_critical_step().map_or(0.0, |l| sim.state.dt / l.dt);
     let mut failed = None;
     while !exp.finished && exp.stage().is_some_and(|s| s.kind() == StageKind::Load) {
         if let Err(e) = sim.step() {
@@ -241,8 +244,7 @@ pub fn load(prepared: &Prepared, protocol: &Protocol, threads: usize, boundary_d
         exp.after_step(&mut sim, interval);
         if sim.state.time >= row_time - 0.5 * sim.state.dt && !exp.finished {
             // An automatic step changes at rows only (deterministic), from the state there.
-            largest_dt_ratio = largest_dt_ratio.max(ratio(&sim));
-            follow_running_step(&mut sim, protocol.auto_safety);
+            largest_dt_ratio = largest_dt_ratio.max(follow_running_step(&mut sim, protocol.auto_safety));
             rows.push(exp.record(&sim.state).measurement);
             while sim.state.time >= row_time - 0.5 * sim.state.dt {
                 row_time += interval;

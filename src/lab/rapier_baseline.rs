@@ -26,24 +26,11 @@ use std::time::Instant;
 use nalgebra::Vector3;
 use rapier3d_f64::prelude::*;
 
+use crate::analysis::band::median;
 use crate::dem::material::{Material, NormalDamping};
 use crate::dem::rng::Rng;
 use crate::dem::{SimState, Simulation, Wall, WallShape};
-use crate::lab::impact::HertzImpact;
-
-/// CO-T1-glass: sphere radius m, Young's modulus Pa, Poisson ratio, density kg/m³, speed of
-/// each sphere m/s (as `shearlab accuracy --suite impact`).
-const RADIUS: f64 = 0.01;
-const YOUNGS: f64 = 4.8e10;
-const POISSON: f64 = 0.2;
-const DENSITY: f64 = 2800.0;
-const SPEED: f64 = 10.0;
-
-/// The analytic Hertz impact of CO-T1 (E* = E/(2(1 − ν²)), R* = r/2, m* = m/2, v = 20 m/s).
-pub fn co_t1() -> HertzImpact {
-    let m = DENSITY * 4.0 / 3.0 * std::f64::consts::PI * RADIUS.powi(3);
-    HertzImpact::new(YOUNGS / (2.0 * (1.0 - POISSON * POISSON)), 0.5 * RADIUS, 0.5 * m, 2.0 * SPEED)
-}
+use crate::lab::impact::co_t1::{self, DENSITY, RADIUS, SPEED};
 
 /// One rapier impact.
 #[derive(Debug, Clone)]
@@ -88,7 +75,7 @@ fn world(dt: f64, gravity: Vector3<f64>, size: f64) -> PhysicsWorld {
 /// The CO-T1 impact under rapier at step `dt` with restitution `e`: the spheres start a tenth of
 /// the Hertz peak overlap apart and are stepped until they separate (or 10 000 steps).
 pub fn impact(dt: f64, e: f64) -> RapierImpact {
-    let h = co_t1();
+    let h = co_t1::analytic();
     let started = Instant::now();
     let mut w = world(dt, Vector3::zeros(), 1.0);
     let gap = 0.1 * h.peak_overlap;
@@ -169,17 +156,6 @@ pub struct PileResult {
     /// Deepest and median grain–grain overlap over the mean radius, 1.
     pub max_overlap_over_radius: f64,
     pub median_overlap_over_radius: f64,
-}
-
-/// The median of `v` (NaN when empty).
-fn median(v: &[f64]) -> f64 {
-    let mut v = v.to_vec();
-    v.sort_by(f64::total_cmp);
-    match v.len() {
-        0 => f64::NAN,
-        n if n % 2 == 1 => v[n / 2],
-        n => 0.5 * (v[n / 2 - 1] + v[n / 2]),
-    }
 }
 
 /// The grains of the pile: `n` radii and start positions on a jittered lattice in a box
@@ -292,7 +268,7 @@ pub fn pile(n: usize, duration: f64, rapier_dts: &[f64], seed: u64) -> Result<Ve
         contacts: forces.len(),
         force_overlap_correlation: rank_correlation(&forces, &overlaps),
         max_overlap_over_radius: overlaps.iter().copied().fold(0.0, f64::max) / mean_r,
-        median_overlap_over_radius: median(&overlaps) / mean_r,
+        median_overlap_over_radius: median(overlaps) / mean_r,
     };
     out.push(shearlab);
     Ok(out)
@@ -364,7 +340,7 @@ fn rapier_pile(grains: &[(Vector3<f64>, f64)], side: f64, duration: f64, rapier_
         contacts: forces.len(),
         force_overlap_correlation: rank_correlation(&forces, &overlaps),
         max_overlap_over_radius: overlaps.iter().copied().fold(0.0, f64::max) / mean_r,
-        median_overlap_over_radius: median(&overlaps) / mean_r,
+        median_overlap_over_radius: median(overlaps) / mean_r,
     }
 }
 

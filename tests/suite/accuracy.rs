@@ -154,8 +154,8 @@ fn mass_scaling_is_the_strain_rate_in_disguise_and_the_scene_protocol_loads_as_t
 
 #[test]
 fn rapier_resolves_an_impact_in_one_impulse_and_lets_a_pile_sink_where_soft_contacts_deform_as_glass() {
-    use shearlab::lab::rapier_baseline::{co_t1, impact, pile};
-    let h = co_t1();
+    use shearlab::lab::rapier_baseline::{impact, pile};
+    let h = shearlab::lab::impact::co_t1::analytic();
     // CO-T1 (m = 11.7 g, ±10 m/s) with e = 0.5: rapier's contact lasts one step whatever the
     // step, and its impulse is the momentum change m (1 + e) v that the restitution prescribes
     // (to rounding), so its "force" impulse/Δt follows the step, not the material.
