@@ -205,7 +205,9 @@ pub struct Measurement {
 /// classic bounds of a plane-strain shear band's inclination to the minor principal stress
 /// direction (here the horizontal: σ₃ is lateral), all in degrees.
 ///
-/// - friction angle φ: sin φ = (σ₁ − σ₃)/(σ₁ + σ₃) at the peak of σ₁;
+/// - friction angle φ: sin φ = (σ₁ − σ₃)/(σ₁ + σ₃) at the specimen's peak ([`smoothed_peak`]:
+///   the largest 1 %-strain running mean of σ₁ past the drive's start-up, with σ₃'s mean over the
+///   same rows), not at the largest single row, which at a fast rate is the start-up spike;
 /// - dilatancy angle ψ: sin ψ = −ε̇_v/(ε̇₁ − ε̇₃) with compression positive, which in plane strain
 ///   (ε₂ = 0) and with r = dε_v/dε₁ (dilation positive, the rows' volumetric strain) reads
 ///   sin ψ = r/(2 + r); r is the least-squares slope of ε_v against ε₁ over the rows within
@@ -232,14 +234,14 @@ impl StrengthAngles {
     /// `None` when there is no peak with a confining stress σ₃ > 0 (an unconfined test has no
     /// friction angle to read) or fewer than 3 rows lie in the window.
     pub fn of(rows: &[Measurement]) -> Option<StrengthAngles> {
-        let peak = rows.iter().filter(|m| m.axial_stress.is_finite()).max_by(|a, b| a.axial_stress.total_cmp(&b.axial_stress))?;
+        let peak = smoothed_peak(rows)?;
         let (s1, s3) = (peak.axial_stress, peak.lateral_stress);
         if !(s3 > 0.0 && s1 > s3) {
             return None;
         }
         let near: Vec<(f64, f64)> = rows
             .iter()
-            .filter(|m| (m.axial_strain - peak.axial_strain).abs() <= DILATANCY_WINDOW)
+            .filter(|m| (m.axial_strain - peak.strain).abs() <= DILATANCY_WINDOW)
             .map(|m| (m.axial_strain, m.volumetric_strain))
             .collect();
         if near.len() < 3 {
@@ -255,7 +257,7 @@ impl StrengthAngles {
         let friction = ((s1 - s3) / (s1 + s3)).asin().to_degrees();
         let dilatancy = (r / (2.0 + r)).clamp(-1.0, 1.0).asin().to_degrees();
         Some(StrengthAngles {
-            peak_strain: peak.axial_strain,
+            peak_strain: peak.strain,
             friction_deg: friction,
             dilatancy_deg: dilatancy,
             roscoe_deg: 45.0 + dilatancy / 2.0,
@@ -263,6 +265,49 @@ impl StrengthAngles {
             coulomb_deg: 45.0 + friction / 2.0,
         })
     }
+}
+
+/// Width of the running mean of [`smoothed_peak`]: 1 % axial strain, six rows of the shipped
+/// biaxial scenes. One row's stress carries the specimen's stick-slip noise (±5 % at 1 400
+/// grains, measured); the mean over six rows a third of it.
+pub const SMOOTHING_STRAIN: f64 = 0.01;
+
+/// Strain before which rows do not enter [`smoothed_peak`]: five times the drive's ramp
+/// ([`LOAD_RAMP_STRAIN`], 0.1 %), past the start-up spike that the platens' acceleration sends
+/// through the specimen (0.39 MPa at 0.1 % strain at four times the shipped rate of the reduced
+/// unbonded biaxial test, twice the specimen's strength).
+pub const START_STRAIN: f64 = 5.0 * LOAD_RAMP_STRAIN;
+
+/// A specimen's peak read from its rows ([`smoothed_peak`]).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct SmoothedPeak {
+    /// Mean axial stress σ₁ over the window, Pa (compression positive).
+    pub axial_stress: f64,
+    /// Mean lateral stress σ₃ over the same rows, Pa.
+    pub lateral_stress: f64,
+    /// Axial strain of the window's centre row, 1.
+    pub strain: f64,
+}
+
+/// The largest running mean of the axial stress over [`SMOOTHING_STRAIN`] of strain (each row
+/// past [`START_STRAIN`] with the rows within half of it; those before [`START_STRAIN`] and
+/// non-finite rows left out), with the lateral stress's mean over the same rows and the strain
+/// of the centre row; `None` without rows past [`START_STRAIN`].
+pub fn smoothed_peak(rows: &[Measurement]) -> Option<SmoothedPeak> {
+    let used: Vec<&Measurement> =
+        rows.iter().filter(|m| m.axial_strain >= START_STRAIN && m.axial_stress.is_finite() && m.lateral_stress.is_finite()).collect();
+    used.iter()
+        .map(|c| {
+            let near: Vec<&&Measurement> =
+                used.iter().filter(|m| (m.axial_strain - c.axial_strain).abs() <= 0.5 * SMOOTHING_STRAIN).collect();
+            let k = near.len() as f64;
+            SmoothedPeak {
+                axial_stress: near.iter().map(|m| m.axial_stress).sum::<f64>() / k,
+                lateral_stress: near.iter().map(|m| m.lateral_stress).sum::<f64>() / k,
+                strain: c.axial_strain,
+            }
+        })
+        .max_by(|a, b| a.axial_stress.total_cmp(&b.axial_stress))
 }
 
 /// The running experiment (cloned for the end-of-run writer, which may run off the frame
@@ -911,13 +956,16 @@ mod tests {
     }
 
     #[test]
-    fn strength_angles_follow_from_the_peak_and_the_dilatancy_rate() {
-        // σ₁ = 3 σ₃ at the peak: sin φ = 2/4, φ = 30°. Dilation rate r = 0.5 about the peak:
-        // sin ψ = 0.5/2.5, ψ = 11.54°. Rows 0.1 % apart, the peak at 3 %, the stress falling
-        // beyond it; ε_v rises linearly through the window.
-        let rows: Vec<Measurement> = (0..100)
+    fn strength_angles_follow_from_the_smoothed_peak_past_the_start_up_spike_and_the_dilatancy_rate() {
+        // A parabolic peak of σ₁ = 3 σ₃ at 3 % strain, σ₃ = 0.1 MPa, rows 0.15 % apart (no row on
+        // an edge of the smoothing window), after a start-up spike of 0.9 MPa at 0.1 % strain
+        // that the largest row would take for the peak. The running mean over ±0.5 % holds the
+        // 7 rows d = 0.15 % × (−3 … 3) about the peak: mean d² = 9e-6, σ₁ = 3e5 − 1e7 × 9e-6
+        // = 299 910 Pa, so sin φ = 199 910/399 910. Dilation rate r = 0.5 through the ±1 %
+        // window: sin ψ = 0.5/2.5, ψ = 11.54°.
+        let mut rows: Vec<Measurement> = (0..40)
             .map(|k| {
-                let e = 0.001 * f64::from(k);
+                let e = 0.0015 * f64::from(k);
                 let s = 3e5 - 1e7 * (e - 0.03).abs().powi(2);
                 Measurement {
                     axial_strain: e,
@@ -928,12 +976,16 @@ mod tests {
                 }
             })
             .collect();
+        rows.insert(
+            1,
+            Measurement { axial_strain: 0.001, axial_stress: 9e5, lateral_stress: 1e5, volumetric_strain: -0.0035, ..Default::default() },
+        );
         let a = StrengthAngles::of(&rows).unwrap();
-        let psi = 0.2f64.asin().to_degrees();
-        assert!((a.friction_deg - 30.0).abs() < 1e-9 && (a.dilatancy_deg - psi).abs() < 1e-9, "{a:?}");
-        assert!((a.coulomb_deg - 60.0).abs() < 1e-9 && (a.roscoe_deg - (45.0 + psi / 2.0)).abs() < 1e-9);
+        let (phi, psi) = ((199_910.0f64 / 399_910.0).asin().to_degrees(), 0.2f64.asin().to_degrees());
+        assert!((a.friction_deg - phi).abs() < 1e-9 && (a.dilatancy_deg - psi).abs() < 1e-9, "{a:?}");
+        assert!((a.coulomb_deg - (45.0 + phi / 2.0)).abs() < 1e-9 && (a.roscoe_deg - (45.0 + psi / 2.0)).abs() < 1e-9);
         assert!(a.roscoe_deg < a.arthur_deg && a.arthur_deg < a.coulomb_deg);
-        assert_eq!(a.peak_strain, 0.03);
+        assert!((a.peak_strain - 0.03).abs() < 1e-12, "{}", a.peak_strain);
         // Unconfined (σ₃ = 0): no friction angle.
         let free: Vec<Measurement> = rows.iter().map(|m| Measurement { lateral_stress: 0.0, ..*m }).collect();
         assert_eq!(StrengthAngles::of(&free), None);

@@ -33,7 +33,7 @@ use std::time::Instant;
 use crate::analysis::specimen_band::{BandScore, BandSummary, analyse_specimen_band};
 use crate::dem::sim::SimCheckpoint;
 use crate::dem::{SimState, Simulation};
-use crate::lab::experiment::{Experiment, ExperimentPlan, Measurement, StageKind, StrengthAngles};
+use crate::lab::experiment::{Experiment, ExperimentPlan, Measurement, StageKind, StrengthAngles, smoothed_peak};
 
 /// One loading protocol, as factors on the scene's own (1, 1, 1: the scene as shipped).
 #[derive(Debug, Clone, PartialEq)]
@@ -157,12 +157,12 @@ pub struct ProtocolResult {
     pub peak_stress: f64,
     pub peak_strain: f64,
     /// The specimen's peak: the largest running mean of the axial stress over
-    /// [`SMOOTHING_STRAIN`] of strain, past [`START_STRAIN`], Pa, and its strain ([`smoothed_peak`]).
+    /// [`crate::lab::experiment::SMOOTHING_STRAIN`] of strain, past [`crate::lab::experiment::START_STRAIN`], Pa, and its strain ([`smoothed_peak`]).
     pub smoothed_peak: Option<(f64, f64)>,
     /// Mean axial stress over the rows within ±1 % of 5 % axial strain, Pa ([`MID_STRAIN`]);
     /// `None` if loading stopped before 6 %.
     pub stress_at_5_percent: Option<f64>,
-    /// Mean inertial number over the rows from the peak on (the quasi-static measure at the
+    /// Mean inertial number over the rows from the specimen's (smoothed) peak on (the quasi-static measure at the
     /// band's formation).
     pub inertial_number: f64,
     pub angles: Option<StrengthAngles>,
@@ -183,17 +183,6 @@ pub struct ProtocolResult {
 
 /// Strain about which [`ProtocolResult::stress_at_5_percent`] is averaged, ± 1 %.
 pub const MID_STRAIN: f64 = 0.05;
-
-/// Width of the running mean of [`smoothed_peak`]: 1 % axial strain, six rows of the shipped
-/// biaxial scenes. One row's stress carries the specimen's stick-slip noise (±5 % at 1 400
-/// grains, measured); the mean over six rows a third of it.
-pub const SMOOTHING_STRAIN: f64 = 0.01;
-
-/// Strain before which rows do not enter [`smoothed_peak`]: five times the drive's ramp
-/// ([`crate::lab::experiment::LOAD_RAMP_STRAIN`], 0.1 %), past the start-up spike that the
-/// platens' acceleration sends through the specimen (0.39 MPa at 0.1 % strain at four times the
-/// shipped rate, twice the specimen's strength).
-pub const START_STRAIN: f64 = 5.0 * crate::lab::experiment::LOAD_RAMP_STRAIN;
 
 /// Loads a copy of `prepared` under `protocol` to the end of the Load stage, on `threads`.
 /// The band is measured on the grains of the specimen's material, `boundary_d50` d50 of the
@@ -259,7 +248,9 @@ pub fn load(prepared: &Prepared, protocol: &Protocol, threads: usize, boundary_d
     let supplied = (e.energy_input - e0.energy_input).max(f64::MIN_POSITIVE);
     let residual = (e.balance_residual() - e0.balance_residual()) / supplied;
     let peak = rows.iter().copied().max_by(|a, b| a.axial_stress.total_cmp(&b.axial_stress)).unwrap_or_default();
-    let after_peak: Vec<f64> = rows.iter().filter(|m| m.axial_strain >= peak.axial_strain).map(|m| m.inertial_number).collect();
+    let specimen_peak = smoothed_peak(&rows);
+    let from = specimen_peak.map_or(peak.axial_strain, |p| p.strain);
+    let after_peak: Vec<f64> = rows.iter().filter(|m| m.axial_strain >= from).map(|m| m.inertial_number).collect();
     let inertial_number = after_peak.iter().sum::<f64>() / after_peak.len().max(1) as f64;
     let (band, band_error) = match analyse_specimen_band(
         &prepared.state,
@@ -280,7 +271,7 @@ pub fn load(prepared: &Prepared, protocol: &Protocol, threads: usize, boundary_d
         wall_seconds,
         peak_stress: peak.axial_stress,
         peak_strain: peak.axial_strain,
-        smoothed_peak: smoothed_peak(&rows),
+        smoothed_peak: specimen_peak.map(|p| (p.axial_stress, p.strain)),
         stress_at_5_percent: mean_over(&rows, MID_STRAIN - 0.01, MID_STRAIN + 0.01),
         inertial_number,
         angles: StrengthAngles::of(&rows),
@@ -328,23 +319,10 @@ pub fn mean_over(rows: &[Measurement], from: f64, to: f64) -> Option<f64> {
     (!inside.is_empty()).then(|| inside.iter().sum::<f64>() / inside.len() as f64)
 }
 
-/// The largest running mean of the axial stress over [`SMOOTHING_STRAIN`] of strain (each row
-/// past [`START_STRAIN`] with the rows within half of it, those before [`START_STRAIN`] left
-/// out), Pa, and the strain of its centre row; `None` without rows past [`START_STRAIN`].
-pub fn smoothed_peak(rows: &[Measurement]) -> Option<(f64, f64)> {
-    let used: Vec<&Measurement> = rows.iter().filter(|m| m.axial_strain >= START_STRAIN).collect();
-    used.iter()
-        .map(|c| {
-            let near: Vec<f64> =
-                used.iter().filter(|m| (m.axial_strain - c.axial_strain).abs() <= 0.5 * SMOOTHING_STRAIN).map(|m| m.axial_stress).collect();
-            (near.iter().sum::<f64>() / near.len() as f64, c.axial_strain)
-        })
-        .max_by(|a, b| a.0.total_cmp(&b.0))
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::lab::experiment::SmoothedPeak;
 
     fn row(strain: f64, stress: f64) -> Measurement {
         Measurement { axial_strain: strain, axial_stress: stress, ..Default::default() }
@@ -356,7 +334,7 @@ mod tests {
         // 0.15 % apart: ±0.5 % holds three rows either side, with no row at the window's edge.
         let mut rows = vec![row(0.0, 0.0), row(0.001, 9.0)];
         rows.extend((1..=30).map(|k| row(0.0015 * f64::from(k) + 0.004, if k == 10 { 3.0 } else { 2.0 })));
-        let (peak, at) = smoothed_peak(&rows).unwrap();
+        let SmoothedPeak { axial_stress: peak, strain: at, .. } = smoothed_peak(&rows).unwrap();
         // The noisy row at 1.9 % lifts the means of the 7 rows within ±0.45 % of it by 1/7; the
         // spike (past the start-up cut it would lift them by 7/7) is left out.
         assert!((peak - (2.0 + 1.0 / 7.0)).abs() < 1e-12, "{peak}");
