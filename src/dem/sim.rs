@@ -1036,6 +1036,19 @@ impl Simulation {
         }
     }
 
+    /// `time_step: Auto(safety)` (MODEL.md §8): Δt set to `safety` × [`Self::running_critical_step`]
+    /// from the state now; with `None` (a fixed step) nothing changes. Returns Δt over the running
+    /// critical step before the change (0 without an estimate). Drivers call it at output rows and
+    /// where a stage changes the stiffness (bonds made, walls removed), both deterministic.
+    pub fn follow_running_step(&mut self, safety: Option<f64>) -> f64 {
+        let Some(limit) = self.running_critical_step() else { return 0.0 };
+        let ratio = self.state.dt / limit.dt;
+        if let Some(safety) = safety {
+            self.state.dt = safety * limit.dt;
+        }
+        ratio
+    }
+
     /// Which optional systems this run evaluates, and why (issue #14: model no more than a
     /// scene needs). Each is decided by the scene's own data, which can change it: `rolling_shape`
     /// per material, `normal_dashpot`, the bonds and membranes a scene or stage makes,

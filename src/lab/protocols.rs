@@ -104,14 +104,19 @@ pub fn prepare(mut sim: Simulation, plan: ExperimentPlan, output_interval: f64, 
             return Err("the experiment finished before its Load stage".into());
         }
         if sim.state.time >= next_row - 0.5 * sim.state.dt {
-            follow_running_step(&mut sim, auto_safety);
+            sim.follow_running_step(auto_safety);
             exp.record(&sim.state);
             while sim.state.time >= next_row - 0.5 * sim.state.dt {
                 next_row += output_interval;
             }
         }
         sim.step().map_err(|e| format!("preparing the specimen: {e}"))?;
+        let stage = exp.stage_index();
         exp.after_step(&mut sim, output_interval);
+        if exp.stage_index() != stage {
+            // As the runner: a new stage may have changed the stiffness (bonds made).
+            sim.follow_running_step(auto_safety);
+        }
     }
     // The runner records a row before the first loading step; so does each protocol.
     let _ = exp.take_reference_request();
@@ -126,18 +131,6 @@ pub fn prepare(mut sim: Simulation, plan: ExperimentPlan, output_interval: f64, 
         auto_safety,
         strain_rate,
     })
-}
-
-/// `time_step: Auto(s)`: the step set to s × the running critical step (the runner does it at
-/// each output row, from the state there); nothing without `safety`. Returns Δt over the
-/// running critical step before the change (0 without an estimate).
-fn follow_running_step(sim: &mut Simulation, safety: Option<f64>) -> f64 {
-    let Some(limit) = sim.running_critical_step() else { return 0.0 };
-    let ratio = sim.state.dt / limit.dt;
-    if let Some(safety) = safety {
-        sim.state.dt = safety * limit.dt;
-    }
-    ratio
 }
 
 /// What one protocol's loading gave.
@@ -217,7 +210,7 @@ pub fn load(prepared: &Prepared, protocol: &Protocol, threads: usize, boundary_d
     let started = Instant::now();
     // A row due where loading starts (the preparation ended on it) is taken before the first step.
     if sim.state.time >= row_time - 0.5 * sim.state.dt {
-        follow_running_step(&mut sim, protocol.auto_safety);
+        sim.follow_running_step(protocol.auto_safety);
         while sim.state.time >= row_time - 0.5 * sim.state.dt {
             row_time += interval;
         }
@@ -233,7 +226,7 @@ pub fn load(prepared: &Prepared, protocol: &Protocol, threads: usize, boundary_d
         exp.after_step(&mut sim, interval);
         if sim.state.time >= row_time - 0.5 * sim.state.dt && !exp.finished {
             // An automatic step changes at rows only (deterministic), from the state there.
-            largest_dt_ratio = largest_dt_ratio.max(follow_running_step(&mut sim, protocol.auto_safety));
+            largest_dt_ratio = largest_dt_ratio.max(sim.follow_running_step(protocol.auto_safety));
             rows.push(exp.record(&sim.state).measurement);
             while sim.state.time >= row_time - 0.5 * sim.state.dt {
                 row_time += interval;

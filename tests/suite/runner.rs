@@ -579,6 +579,39 @@ fn an_automatic_step_follows_the_running_critical_step() {
 }
 
 #[test]
+fn an_automatic_step_follows_a_bond_stage_at_once_not_at_the_next_row() {
+    // The reduced bonded cylinder under Auto(0.9): its Bond stage joins every pair of
+    // neighbours (~4 000 bonds) in one step, ~170 steps in, and the running critical step falls
+    // 3.2× there (a grain with 31 bonds). Measured before the fix: the step kept its unbonded
+    // value until the next output row and the guard stopped the run 0 rows later at 3.2× the
+    // limit. One row in the middle of 800 initial steps, none near the stage: the step must
+    // follow at the stage itself. Δt over the running limit at every row (the summary's worst)
+    // stays below 1: at most 0.9 × the limit when set, times the limit's fall until the next
+    // row (a few per cent in 400 steps of 0.06 % strain; 1 leaves a 10 % margin).
+    let path = root().join("scenes/uniaxial_compression_small.ron");
+    let text = std::fs::read_to_string(&path).unwrap();
+    assert!(text.contains("time_step: Auto(0.9)"), "the shipped bonded cylinder runs at Auto(0.9)");
+    let scene = Scene::parse(&path, text).unwrap();
+    let out = out_dir("auto-step-bonds");
+    let mut app = headless_app(&scene, &out, 1, false).unwrap_or_else(|e| panic!("{e}"));
+    let dt0 = app.world().resource::<DemSimulation>().0.state.dt;
+    {
+        let mut clock = app.world_mut().resource_mut::<shearlab::app::runner::DemClock>();
+        clock.end_time = 800.0 * dt0;
+        clock.output_interval = clock.end_time / 2.0;
+    }
+    let s = run_to_end(app, &out).unwrap();
+    assert_eq!(s.status, "completed", "{:?}", s.error);
+    let record = shearlab::io::experiment_files::ExperimentSummary::read(&out).unwrap();
+    assert!(record.bonds_intact > 1000, "the Bond stage ran: {} bonds", record.bonds_intact);
+    let (worst, at) = s.largest_dt_ratio.expect("rows were written");
+    assert!(worst < 1.0, "Δt reached {worst:.3} × the running critical step at step {at}");
+    let rows = timeseries_columns(&out, &["dt"]);
+    let last = rows.last().unwrap()[0];
+    assert!(last < 0.5 * dt0, "the bonded step {last:e} s is the unbonded one {dt0:e} s");
+}
+
+#[test]
 fn a_fixed_step_beyond_the_running_critical_step_is_reported() {
     // The same packing at half the set-up estimate (the lightest grain against one partner):
     // the set-up check passes, but the step is above the contact network's limit, 0.43 of
