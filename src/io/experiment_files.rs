@@ -22,9 +22,7 @@ use crate::io::band_files::analyse_band;
 use crate::io::chart::{Chart, Series};
 use crate::io::checkpoint::ExperimentCheckpoint;
 use crate::io::run_files::{CsvStream, read_state, state_file, write_state};
-use crate::lab::experiment::{
-    Experiment, ExperimentRow, Measurement, SmoothedPeak, Stage, StageKind, StageRecord, StrengthAngles, smoothed_peak,
-};
+use crate::lab::experiment::{Experiment, ExperimentRow, Measurement, Stage, StageKind, StageRecord, StrengthAngles};
 use crate::prep::specimen::Section;
 
 /// Columns of `experiment.csv` (SI: s, Pa, m, m², J; strains and the inertial number
@@ -94,15 +92,11 @@ pub struct ExperimentSummary {
     pub d50_m: f64,
     /// Largest axial stress of one row of the loading stage, Pa, and the axial strain there
     /// (what `until_stress_drop` compares with). At a fast rate it is the drive's start-up
-    /// spike, not the specimen's strength: that is [`Self::smoothed_peak`].
+    /// spike, not the specimen's strength: the strength angles read [`crate::lab::experiment::specimen_peak`]'s row
+    /// (`angles.peak_strain`).
     #[serde(rename = "peak_stress_Pa")]
     pub peak_stress_pa: f64,
     pub strain_at_peak: f64,
-    /// The specimen's peak: the largest 1 %-strain running mean of the axial stress past the
-    /// start-up ([`smoothed_peak`]), Pa, with the lateral stress there; the strength angles are
-    /// read at it.
-    #[serde(default)]
-    pub smoothed_peak: Option<SmoothedPeak>,
     /// The last row's measurements.
     #[serde(rename = "final")]
     pub last: Measurement,
@@ -290,7 +284,6 @@ impl ExperimentFiles {
             d50_m: exp.d50(),
             peak_stress_pa: exp.peak.0,
             strain_at_peak: exp.peak.1,
-            smoothed_peak: smoothed_peak(&load),
             last: exp.last(),
             bonds_intact: st.bonds.bonds.len(),
             bonds_broken: st.bonds.broken.len(),

@@ -205,9 +205,9 @@ pub struct Measurement {
 /// classic bounds of a plane-strain shear band's inclination to the minor principal stress
 /// direction (here the horizontal: σ₃ is lateral), all in degrees.
 ///
-/// - friction angle φ: sin φ = (σ₁ − σ₃)/(σ₁ + σ₃) at the specimen's peak ([`smoothed_peak`]:
-///   the largest 1 %-strain running mean of σ₁ past the drive's start-up, with σ₃'s mean over the
-///   same rows), not at the largest single row, which at a fast rate is the start-up spike;
+/// - friction angle φ: sin φ = (σ₁ − σ₃)/(σ₁ + σ₃) at the specimen's peak ([`specimen_peak`]:
+///   the largest row past the drive's start-up), not at the largest row of all, which at a fast
+///   rate is the start-up spike;
 /// - dilatancy angle ψ: sin ψ = −ε̇_v/(ε̇₁ − ε̇₃) with compression positive, which in plane strain
 ///   (ε₂ = 0) and with r = dε_v/dε₁ (dilation positive, the rows' volumetric strain) reads
 ///   sin ψ = r/(2 + r); r is the least-squares slope of ε_v against ε₁ over the rows within
@@ -234,14 +234,14 @@ impl StrengthAngles {
     /// `None` when there is no peak with a confining stress σ₃ > 0 (an unconfined test has no
     /// friction angle to read) or fewer than 3 rows lie in the window.
     pub fn of(rows: &[Measurement]) -> Option<StrengthAngles> {
-        let peak = smoothed_peak(rows)?;
+        let peak = specimen_peak(rows)?;
         let (s1, s3) = (peak.axial_stress, peak.lateral_stress);
         if !(s3 > 0.0 && s1 > s3) {
             return None;
         }
         let near: Vec<(f64, f64)> = rows
             .iter()
-            .filter(|m| (m.axial_strain - peak.strain).abs() <= DILATANCY_WINDOW)
+            .filter(|m| (m.axial_strain - peak.axial_strain).abs() <= DILATANCY_WINDOW)
             .map(|m| (m.axial_strain, m.volumetric_strain))
             .collect();
         if near.len() < 3 {
@@ -257,7 +257,7 @@ impl StrengthAngles {
         let friction = ((s1 - s3) / (s1 + s3)).asin().to_degrees();
         let dilatancy = (r / (2.0 + r)).clamp(-1.0, 1.0).asin().to_degrees();
         Some(StrengthAngles {
-            peak_strain: peak.strain,
+            peak_strain: peak.axial_strain,
             friction_deg: friction,
             dilatancy_deg: dilatancy,
             roscoe_deg: 45.0 + dilatancy / 2.0,
@@ -278,36 +278,28 @@ pub const SMOOTHING_STRAIN: f64 = 0.01;
 /// unbonded biaxial test, twice the specimen's strength).
 pub const START_STRAIN: f64 = 5.0 * LOAD_RAMP_STRAIN;
 
-/// A specimen's peak read from its rows ([`smoothed_peak`]).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct SmoothedPeak {
-    /// Mean axial stress σ₁ over the window, Pa (compression positive).
-    pub axial_stress: f64,
-    /// Mean lateral stress σ₃ over the same rows, Pa.
-    pub lateral_stress: f64,
-    /// Axial strain of the window's centre row, 1.
-    pub strain: f64,
+/// The specimen's peak row: the largest axial stress (finite) past [`START_STRAIN`], where
+/// the drive's start-up spike has passed; `None` without such a row. A brittle specimen's peak
+/// is one row wide (the bonded cylinder's falls 15 % within ±0.5 % strain), so no smoothing
+/// here: [`smoothed_peak`] is for comparing noisy unbonded runs.
+pub fn specimen_peak(rows: &[Measurement]) -> Option<&Measurement> {
+    rows.iter()
+        .filter(|m| m.axial_strain >= START_STRAIN && m.axial_stress.is_finite())
+        .max_by(|a, b| a.axial_stress.total_cmp(&b.axial_stress))
 }
 
 /// The largest running mean of the axial stress over [`SMOOTHING_STRAIN`] of strain (each row
-/// past [`START_STRAIN`] with the rows within half of it; those before [`START_STRAIN`] and
-/// non-finite rows left out), with the lateral stress's mean over the same rows and the strain
-/// of the centre row; `None` without rows past [`START_STRAIN`].
-pub fn smoothed_peak(rows: &[Measurement]) -> Option<SmoothedPeak> {
-    let used: Vec<&Measurement> =
-        rows.iter().filter(|m| m.axial_strain >= START_STRAIN && m.axial_stress.is_finite() && m.lateral_stress.is_finite()).collect();
+/// past [`START_STRAIN`] with the rows within half of it, those before [`START_STRAIN`] left
+/// out), Pa, and the strain of its centre row; `None` without rows past [`START_STRAIN`].
+pub fn smoothed_peak(rows: &[Measurement]) -> Option<(f64, f64)> {
+    let used: Vec<&Measurement> = rows.iter().filter(|m| m.axial_strain >= START_STRAIN).collect();
     used.iter()
         .map(|c| {
-            let near: Vec<&&Measurement> =
-                used.iter().filter(|m| (m.axial_strain - c.axial_strain).abs() <= 0.5 * SMOOTHING_STRAIN).collect();
-            let k = near.len() as f64;
-            SmoothedPeak {
-                axial_stress: near.iter().map(|m| m.axial_stress).sum::<f64>() / k,
-                lateral_stress: near.iter().map(|m| m.lateral_stress).sum::<f64>() / k,
-                strain: c.axial_strain,
-            }
+            let near: Vec<f64> =
+                used.iter().filter(|m| (m.axial_strain - c.axial_strain).abs() <= 0.5 * SMOOTHING_STRAIN).map(|m| m.axial_stress).collect();
+            (near.iter().sum::<f64>() / near.len() as f64, c.axial_strain)
         })
-        .max_by(|a, b| a.axial_stress.total_cmp(&b.axial_stress))
+        .max_by(|a, b| a.0.total_cmp(&b.0))
 }
 
 /// The running experiment (cloned for the end-of-run writer, which may run off the frame
@@ -956,13 +948,11 @@ mod tests {
     }
 
     #[test]
-    fn strength_angles_follow_from_the_smoothed_peak_past_the_start_up_spike_and_the_dilatancy_rate() {
-        // A parabolic peak of σ₁ = 3 σ₃ at 3 % strain, σ₃ = 0.1 MPa, rows 0.15 % apart (no row on
-        // an edge of the smoothing window), after a start-up spike of 0.9 MPa at 0.1 % strain
-        // that the largest row would take for the peak. The running mean over ±0.5 % holds the
-        // 7 rows d = 0.15 % × (−3 … 3) about the peak: mean d² = 9e-6, σ₁ = 3e5 − 1e7 × 9e-6
-        // = 299 910 Pa, so sin φ = 199 910/399 910. Dilation rate r = 0.5 through the ±1 %
-        // window: sin ψ = 0.5/2.5, ψ = 11.54°.
+    fn strength_angles_follow_from_the_peak_past_the_start_up_spike_and_the_dilatancy_rate() {
+        // σ₁ = 3 σ₃ at the peak, 3 % strain, σ₃ = 0.1 MPa: sin φ = 2/4, φ = 30°, rows 0.15 %
+        // apart, after a start-up spike of 0.9 MPa at 0.1 % strain that the largest row of all
+        // would take for the peak. Dilation rate r = 0.5 through the ±1 % window: sin ψ =
+        // 0.5/2.5, ψ = 11.54°.
         let mut rows: Vec<Measurement> = (0..40)
             .map(|k| {
                 let e = 0.0015 * f64::from(k);
@@ -981,7 +971,7 @@ mod tests {
             Measurement { axial_strain: 0.001, axial_stress: 9e5, lateral_stress: 1e5, volumetric_strain: -0.0035, ..Default::default() },
         );
         let a = StrengthAngles::of(&rows).unwrap();
-        let (phi, psi) = ((199_910.0f64 / 399_910.0).asin().to_degrees(), 0.2f64.asin().to_degrees());
+        let (phi, psi) = (30.0, 0.2f64.asin().to_degrees());
         assert!((a.friction_deg - phi).abs() < 1e-9 && (a.dilatancy_deg - psi).abs() < 1e-9, "{a:?}");
         assert!((a.coulomb_deg - (45.0 + phi / 2.0)).abs() < 1e-9 && (a.roscoe_deg - (45.0 + psi / 2.0)).abs() < 1e-9);
         assert!(a.roscoe_deg < a.arthur_deg && a.arthur_deg < a.coulomb_deg);

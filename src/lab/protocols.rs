@@ -242,7 +242,7 @@ pub fn load(prepared: &Prepared, protocol: &Protocol, threads: usize, boundary_d
     let residual = (e.balance_residual() - e0.balance_residual()) / supplied;
     let peak = rows.iter().copied().max_by(|a, b| a.axial_stress.total_cmp(&b.axial_stress)).unwrap_or_default();
     let specimen_peak = smoothed_peak(&rows);
-    let from = specimen_peak.map_or(peak.axial_strain, |p| p.strain);
+    let from = specimen_peak.map_or(peak.axial_strain, |p| p.1);
     let after_peak: Vec<f64> = rows.iter().filter(|m| m.axial_strain >= from).map(|m| m.inertial_number).collect();
     let inertial_number = after_peak.iter().sum::<f64>() / after_peak.len().max(1) as f64;
     let (band, band_error) = match analyse_specimen_band(
@@ -264,7 +264,7 @@ pub fn load(prepared: &Prepared, protocol: &Protocol, threads: usize, boundary_d
         wall_seconds,
         peak_stress: peak.axial_stress,
         peak_strain: peak.axial_strain,
-        smoothed_peak: specimen_peak.map(|p| (p.axial_stress, p.strain)),
+        smoothed_peak: specimen_peak,
         stress_at_5_percent: mean_over(&rows, MID_STRAIN - 0.01, MID_STRAIN + 0.01),
         inertial_number,
         angles: StrengthAngles::of(&rows),
@@ -315,7 +315,6 @@ pub fn mean_over(rows: &[Measurement], from: f64, to: f64) -> Option<f64> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::lab::experiment::SmoothedPeak;
 
     fn row(strain: f64, stress: f64) -> Measurement {
         Measurement { axial_strain: strain, axial_stress: stress, ..Default::default() }
@@ -327,7 +326,7 @@ mod tests {
         // 0.15 % apart: ±0.5 % holds three rows either side, with no row at the window's edge.
         let mut rows = vec![row(0.0, 0.0), row(0.001, 9.0)];
         rows.extend((1..=30).map(|k| row(0.0015 * f64::from(k) + 0.004, if k == 10 { 3.0 } else { 2.0 })));
-        let SmoothedPeak { axial_stress: peak, strain: at, .. } = smoothed_peak(&rows).unwrap();
+        let (peak, at) = smoothed_peak(&rows).unwrap();
         // The noisy row at 1.9 % lifts the means of the 7 rows within ±0.45 % of it by 1/7; the
         // spike (past the start-up cut it would lift them by 7/7) is left out.
         assert!((peak - (2.0 + 1.0 / 7.0)).abs() < 1e-12, "{peak}");
