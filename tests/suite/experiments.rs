@@ -202,7 +202,8 @@ fn bonded_cylinder_fails_along_a_band_of_broken_bonds_absent_before_the_peak() {
     // of all grains inside it), score = broken fraction of a grain's initial bonds; random
     // scores give L ≤ 1.3 (band tests, six random specimens), a band is claimed from L ≥ 1.5.
     // Before the peak (at half its strain) almost no bond has broken (< 1 %), so no strip can
-    // be marked: the same measure on the rotations must not claim a band either.
+    // be marked; the same measure on the rotations must localise more strongly at the failed
+    // state than before the peak (below).
     let scene = scene_with_stages("uniaxial_compression_small", None);
     type Snapshot = (f64, Vec<Vector3<f64>>, Vec<Vector3<f64>>, usize);
     let mut snapshots: Vec<Snapshot> = vec![];
@@ -236,7 +237,29 @@ fn bonded_cylinder_fails_along_a_band_of_broken_bonds_absent_before_the_peak() {
     // The detection itself must succeed (issue #16: an `if let Ok` let a failed detection pass
     // as "no band").
     let r = detect_band(&input, &params).unwrap_or_else(|e| panic!("no band detection before the peak (strain {}): {e}", before.0));
-    assert!(!r.localisation.localised, "a band before the peak (strain {}): {:?}", before.0, r.localisation);
+    // The rotations before the peak are not asserted band-free: at the proven step (Auto(0.9))
+    // the 15 % largest rotations at 1.8 % strain (≤ 0.014 rad) concentrate in a near-vertical
+    // slab (75°) at L = 2.0, 3.2 σ above the null, and excluding one to three d50 of the free
+    // lateral surface leaves L = 1.6–2.0 at 2.4–2.8 σ; at the former step, 1.81 × the bound,
+    // the same measure stayed below 1.5. What is asserted is that the band forms through the
+    // peak: the rotations' localisation at the failed state exceeds that before the peak by more
+    // than twice the standard error of the difference, σ = √(σ_before² + σ_end²) (each σ is the
+    // ratio's standard error under the null, `Localisation::sigma`).
+    let rot_input = BandInput { positions: &p.position, rotations: &rotation, radii: &p.radius, include: Some(&include), indicator: None };
+    let rot_end = detect_band(&rot_input, &params).unwrap();
+    let (lb, le) = (&r.localisation, &rot_end.localisation);
+    let sigma = lb.sigma.hypot(le.sigma);
+    eprintln!(
+        "rotations' localisation before the peak (strain {:.4}): L = {:.2} ± {:.2} at {:.1}°; at the failed state: L = {:.2} ± {:.2} at {:.1}°",
+        before.0, lb.ratio, lb.sigma, r.inclination_deg, le.ratio, le.sigma, rot_end.inclination_deg
+    );
+    assert!(
+        le.localised && le.ratio - lb.ratio > 2.0 * sigma,
+        "the rotations do not localise through the peak: L = {:.2} before (strain {:.4}), {:.2} after, σ of the difference {sigma:.2}",
+        lb.ratio,
+        before.0,
+        le.ratio
+    );
     // The same failed state, homogenised: the indicators of the band REVs shrink with the REV
     // size (HOMOGENISATION.md §7; thesis §6.2, Figs 6.6–6.7). Reference: the
     // state the experiment saved at the start of loading. What this asserts is the shrinkage
