@@ -92,12 +92,14 @@ fn every_experiment_scene_runs_shortened() {
         }
         let s = run_to_end(app, &out).unwrap();
         assert_eq!(s.status, "completed", "{stem}: {:?}", s.error);
-        // The stages may lower the step (the container's removal, a bond stage): the run ends
-        // at the simulated time of SHORT_STEPS initial steps.
-        let t_end = timeseries_columns(&out, &["t"]).last().unwrap()[0];
+        // The stages and an automatic step change the step (the container's removal and a bond
+        // stage lower it, `Auto` follows the running limit either way): the run ends at the
+        // simulated time of SHORT_STEPS initial steps, within its last step.
+        let last = timeseries_columns(&out, &["t", "dt"]).last().unwrap().clone();
+        let (t_end, dt_last) = (last[0], last[1]);
         assert!(
-            s.steps >= SHORT_STEPS && (t_end - SHORT_STEPS as f64 * dt).abs() <= dt,
-            "{stem}: {} steps, ends at t = {t_end:e} s",
+            s.steps > 0 && (t_end - SHORT_STEPS as f64 * dt).abs() <= dt_last,
+            "{stem}: {} steps, ends at t = {t_end:e} s (last step {dt_last:e} s)",
             s.steps
         );
         for o in s.outputs.iter().chain(["experiment.csv", "experiment.json"].iter().map(|s| s.to_string()).collect::<Vec<_>>().iter()) {
