@@ -1038,8 +1038,8 @@ impl Simulation {
 
     /// `time_step: Auto(safety)` (MODEL.md §8): Δt set to `safety` × [`Self::running_critical_step`]
     /// from the state now; with `None` (a fixed step) nothing changes. Returns Δt over the running
-    /// critical step before the change (0 without an estimate). Drivers call it at output rows and
-    /// where a stage changes the stiffness (bonds made, walls removed), both deterministic.
+    /// critical step before the change (0 without an estimate). Drivers call it at output rows
+    /// (deterministic).
     pub fn follow_running_step(&mut self, safety: Option<f64>) -> f64 {
         let Some(limit) = self.running_critical_step() else { return 0.0 };
         let ratio = self.state.dt / limit.dt;
@@ -1047,6 +1047,30 @@ impl Simulation {
             self.state.dt = safety * limit.dt;
         }
         ratio
+    }
+
+    /// Between rows, every [`AUTO_STEP_CHECK_STEPS`]-th step (by the step count, so a resumed
+    /// run checks where the uninterrupted one did): [`Self::lower_step_to_running_limit`]. A
+    /// packing densifying under confinement lowers its limit by 20 % within one row of
+    /// `rolling_cs0_small` (1 ms, 11 000 steps), which put the step at 1.13 × the limit by the
+    /// next row when it followed at rows only.
+    pub fn check_step_against_running_limit(&mut self, safety: Option<f64>) {
+        if safety.is_some() && self.state.step % AUTO_STEP_CHECK_STEPS == 0 {
+            self.lower_step_to_running_limit(safety);
+        }
+    }
+
+    /// Where a stage changes the stiffness between rows (the Bond stage joins thousands of pairs
+    /// in one step and lowers the limit 3×; a frictionless confinement raises it, and then
+    /// densifies the packing, which lowers it again before the next row): under
+    /// `Auto(safety)` the step falls to `safety` × the running critical step if it is above it,
+    /// and never rises here; it rises at the next row, from the state there. Measured on
+    /// `rolling_cs0_small`: following the limit up at the frictionless confinement put the step
+    /// at 1.69 × the limit by the next row.
+    pub fn lower_step_to_running_limit(&mut self, safety: Option<f64>) {
+        if let (Some(safety), Some(limit)) = (safety, self.running_critical_step()) {
+            self.state.dt = self.state.dt.min(safety * limit.dt);
+        }
     }
 
     /// Which optional systems this run evaluates, and why (issue #14: model no more than a
@@ -2059,3 +2083,9 @@ pub fn validate_state(st: &SimState) -> Result<(), SimError> {
     }
     Ok(())
 }
+
+/// How often, in steps, an automatic step is checked against the running critical step
+/// between rows ([`Simulation::check_step_against_running_limit`]): one estimate (a pass over
+/// the contacts and bonds, about one force pass) per 500 steps costs 0.2 % of the run, and the
+/// limit moves by well under 1 % in 500 steps of the shipped scenes.
+pub const AUTO_STEP_CHECK_STEPS: u64 = 500;

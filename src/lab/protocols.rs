@@ -111,11 +111,13 @@ pub fn prepare(mut sim: Simulation, plan: ExperimentPlan, output_interval: f64, 
             }
         }
         sim.step().map_err(|e| format!("preparing the specimen: {e}"))?;
+        // As the runner, in its order: the step checked against the limit between rows, and
+        // lowered where a new stage changed the stiffness (bonds made).
+        sim.check_step_against_running_limit(auto_safety);
         let stage = exp.stage_index();
         exp.after_step(&mut sim, output_interval);
         if exp.stage_index() != stage {
-            // As the runner: a new stage may have changed the stiffness (bonds made).
-            sim.follow_running_step(auto_safety);
+            sim.lower_step_to_running_limit(auto_safety);
         }
     }
     // The runner records a row before the first loading step; so does each protocol.
@@ -223,9 +225,11 @@ pub fn load(prepared: &Prepared, protocol: &Protocol, threads: usize, boundary_d
             failed = Some(e.to_string());
             break;
         }
+        sim.check_step_against_running_limit(protocol.auto_safety);
         exp.after_step(&mut sim, interval);
         if sim.state.time >= row_time - 0.5 * sim.state.dt && !exp.finished {
-            // An automatic step changes at rows only (deterministic), from the state there.
+            // An automatic step is set at rows (deterministic), from the state there; between
+            // rows it may only fall (stages, every AUTO_STEP_CHECK_STEPS steps).
             largest_dt_ratio = largest_dt_ratio.max(sim.follow_running_step(protocol.auto_safety));
             rows.push(exp.record(&sim.state).measurement);
             while sim.state.time >= row_time - 0.5 * sim.state.dt {

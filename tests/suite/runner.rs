@@ -614,6 +614,32 @@ fn an_automatic_step_follows_a_bond_stage_at_once_not_at_the_next_row() {
 }
 
 #[test]
+fn an_automatic_step_stays_below_the_limit_while_a_confined_packing_densifies_between_rows() {
+    // rolling_cs0_small for its first 3 ms: the relaxed packing densifies under the
+    // frictionless confinement and its running critical step falls 20 % within one 1 ms row
+    // (11 000 steps). Set at rows only, Auto(0.9)'s step reached 1.13 × the limit by the next
+    // row (measured); raised at the frictionless stage's start, 1.69 ×. Checked every
+    // AUTO_STEP_CHECK_STEPS steps and never raised between rows, Δt over the limit at every row
+    // stays within 1 % of 0.9 (the limit moves well under 1 % in 500 steps).
+    let path = root().join("scenes/rolling_cs0_small.ron");
+    let text = std::fs::read_to_string(&path).unwrap();
+    assert!(
+        text.contains("time_step: Auto(0.9)") && text.contains("    duration: 120,"),
+        "rolling_cs0_small.ron changed: update the edit here"
+    );
+    let scene = Scene::parse(&path, text.replace("    duration: 120,", "    duration: 3,")).unwrap();
+    let out = out_dir("auto-step-densifying");
+    let s = run_scene(&scene, &out, 1, false).unwrap_or_else(|e| panic!("{e}"));
+    assert_eq!(s.status, "completed", "{:?}", s.error);
+    let (worst, at) = s.largest_dt_ratio.expect("rows were written");
+    assert!(worst <= 0.9 * 1.01, "Δt reached {worst:.3} × the running critical step at step {at}");
+    // The limit did fall between rows (else the test shows nothing).
+    let rows = timeseries_columns(&out, &["critical_dt"]);
+    let (first, least) = (rows[1][0], rows.iter().skip(1).map(|r| r[0]).fold(f64::INFINITY, f64::min));
+    assert!(least < 0.85 * first, "the limit fell only from {first:e} to {least:e} s");
+}
+
+#[test]
 fn a_fixed_step_beyond_the_running_critical_step_is_reported() {
     // The same packing at half the set-up estimate (the lightest grain against one partner):
     // the set-up check passes, but the step is above the contact network's limit, 0.43 of
