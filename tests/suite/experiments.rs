@@ -394,6 +394,13 @@ fn mean_and_error(v: &[f64]) -> (f64, f64) {
     (mean, (var / n).sqrt())
 }
 
+/// REVs a side of the band in [`band_indicators_shrink_with_the_rev_size`]: 20, not the 10 the
+/// study commands default to. With 10, the first indicator's paired log ratio came out 0.65–0.72
+/// ± 0.12–0.18 at the former fixed step, 0.44 ± 0.18 at `Auto(0.9)`, and 0.20 ± 0.24 on the next
+/// trajectory (the same scene after the automatic step's between-row check changed its bits):
+/// one realisation's 10 REVs do not carry the claim; the criterion (2 standard errors) stays.
+const REVS_A_SIDE: usize = 20;
+
 /// The REV indicators of thesis chapter 6 on the failed bonded cylinder (`current`, band `end`),
 /// kinematics from `reference`.
 ///
@@ -426,7 +433,8 @@ fn mean_and_error(v: &[f64]) -> (f64, f64) {
 /// printed, not asserted: on this small specimen it is within the REVs' scatter (band vs
 /// outside ||⟨T_M − T⟩||/||⟨T⟩|| at 2.5 d50: 0.80 vs 0.59 in one run, ~1.1 combined standard
 /// errors; 0.71 vs 0.99 after the loading ramp changed the trajectory; |axl⟨T⟩|/||⟨T⟩||
-/// 1.4×, 0.7 standard errors; ||⟨M̄⟩|| 0.8×). The 10 REVs a side are the first candidates whose REVs have averages
+/// 1.4×, 0.7 standard errors; ||⟨M̄⟩|| 0.8×). At `Auto(0.9)` with 20 REVs: 0.38 ± 0.16, 1.13 ± 0.21,
+/// 1.47 ± 0.37. The [`REVS_A_SIDE`] REVs a side are the first candidates whose REVs have averages
 /// at every size (inside) or at 2.5 d50 (outside), as the study commands pick them.
 fn band_indicators_shrink_with_the_rev_size(reference: &SimState, current: &SimState, end: &BandReport) {
     let d50 = shearlab::analysis::homogenisation::d50(reference);
@@ -439,11 +447,11 @@ fn band_indicators_shrink_with_the_rev_size(reference: &SimState, current: &SimS
     let diameters: Vec<f64> = sizes.iter().map(|r| r * d50).collect();
     // As `shearlab study sweep` does: a candidate whose REV has no averages at some size (too
     // few grains within d_R/2 around a large grain, a hull without volume) gives way to the
-    // next, so the paired statistic has all 10.
-    let inside = Selection::pick(reference, current, &band, Side::Inside, 10, &diameters, &[current]);
-    let outside = Selection::pick(reference, current, &band, Side::Outside, 10, &diameters[..1], &[current]);
+    // next, so the paired statistic has all of them.
+    let inside = Selection::pick(reference, current, &band, Side::Inside, REVS_A_SIDE, &diameters, &[current]);
+    let outside = Selection::pick(reference, current, &band, Side::Outside, REVS_A_SIDE, &diameters[..1], &[current]);
     assert!(
-        inside.centres.len() == 10 && outside.centres.len() == 10,
+        inside.centres.len() == REVS_A_SIDE && outside.centres.len() == REVS_A_SIDE,
         "REV centres: {} inside ({} candidates), {} outside ({}) the band {band:?}",
         inside.centres.len(),
         inside.candidates,
