@@ -293,14 +293,7 @@ fn advance_simulation(
         }
         sim.check_step_against_running_limit(clock.auto_step);
         if let Some(exp) = experiment.as_mut() {
-            let stage = exp.0.stage_index();
-            exp.0.after_step(sim, clock.output_interval);
-            if exp.0.stage_index() != stage {
-                // `time_step: Auto(safety)`: a stage may change the stiffness (the Bond stage
-                // makes thousands of bonds at once, which lowers the critical step 3×), so the
-                // step falls at once, not at the next row, where it has diverged.
-                sim.lower_step_to_running_limit(clock.auto_step);
-            }
+            exp.0.after_step_with_auto_step(sim, clock.output_interval, clock.auto_step);
             if let Some(files) = experiment_files.as_mut()
                 && let Err(e) = files.keep_reference(&mut exp.0, sim)
             {

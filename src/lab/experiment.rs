@@ -801,6 +801,19 @@ impl Experiment {
         m
     }
 
+    /// [`Self::after_step`], then, where it started a new stage, the automatic step
+    /// (`time_step: Auto(safety)`; `None`: a fixed step) lowered to the running limit at once
+    /// ([`Simulation::lower_step_to_running_limit`]): a stage may change the stiffness (the Bond
+    /// stage makes thousands of bonds in one step and lowers the critical step 3×). The runner
+    /// and the biaxial suite both step experiments through this, so their steps agree bit for bit.
+    pub fn after_step_with_auto_step(&mut self, sim: &mut Simulation, interval: f64, auto_safety: Option<f64>) {
+        let stage = self.current;
+        self.after_step(sim, interval);
+        if self.current != stage {
+            sim.lower_step_to_running_limit(auto_safety);
+        }
+    }
+
     /// Called after every step: checks the stage's end criterion and moves on.
     pub fn after_step(&mut self, sim: &mut Simulation, output_interval: f64) {
         let Some(stage) = self.stage().cloned() else {

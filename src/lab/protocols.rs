@@ -114,11 +114,7 @@ pub fn prepare(mut sim: Simulation, plan: ExperimentPlan, output_interval: f64, 
         // As the runner, in its order: the step checked against the limit between rows, and
         // lowered where a new stage changed the stiffness (bonds made).
         sim.check_step_against_running_limit(auto_safety);
-        let stage = exp.stage_index();
-        exp.after_step(&mut sim, output_interval);
-        if exp.stage_index() != stage {
-            sim.lower_step_to_running_limit(auto_safety);
-        }
+        exp.after_step_with_auto_step(&mut sim, output_interval, auto_safety);
     }
     // The runner records a row before the first loading step; so does each protocol.
     let _ = exp.take_reference_request();
@@ -226,7 +222,7 @@ pub fn load(prepared: &Prepared, protocol: &Protocol, threads: usize, boundary_d
             break;
         }
         sim.check_step_against_running_limit(protocol.auto_safety);
-        exp.after_step(&mut sim, interval);
+        exp.after_step_with_auto_step(&mut sim, interval, protocol.auto_safety);
         if sim.state.time >= row_time - 0.5 * sim.state.dt && !exp.finished {
             // An automatic step is set at rows (deterministic), from the state there; between
             // rows it may only fall (stages, every AUTO_STEP_CHECK_STEPS steps).
@@ -245,8 +241,8 @@ pub fn load(prepared: &Prepared, protocol: &Protocol, threads: usize, boundary_d
     let supplied = (e.energy_input - e0.energy_input).max(f64::MIN_POSITIVE);
     let residual = (e.balance_residual() - e0.balance_residual()) / supplied;
     let peak = rows.iter().copied().max_by(|a, b| a.axial_stress.total_cmp(&b.axial_stress)).unwrap_or_default();
-    let specimen_peak = smoothed_peak(&rows);
-    let from = specimen_peak.map_or(peak.axial_strain, |p| p.1);
+    let smoothed = smoothed_peak(&rows);
+    let from = smoothed.map_or(peak.axial_strain, |p| p.1);
     let after_peak: Vec<f64> = rows.iter().filter(|m| m.axial_strain >= from).map(|m| m.inertial_number).collect();
     let inertial_number = after_peak.iter().sum::<f64>() / after_peak.len().max(1) as f64;
     let (band, band_error) = match analyse_specimen_band(
@@ -268,7 +264,7 @@ pub fn load(prepared: &Prepared, protocol: &Protocol, threads: usize, boundary_d
         wall_seconds,
         peak_stress: peak.axial_stress,
         peak_strain: peak.axial_strain,
-        smoothed_peak: specimen_peak,
+        smoothed_peak: smoothed,
         stress_at_5_percent: mean_over(&rows, MID_STRAIN - 0.01, MID_STRAIN + 0.01),
         inertial_number,
         angles: StrengthAngles::of(&rows),
