@@ -554,7 +554,7 @@ mod tests {
         let x = st.particles.position.clone();
         let driven: Vec<usize> = (0..x.len()).filter(|&i| band.holds(Side::Inside, &x[i]) && x[i].y == 0.0).collect();
         for &i in &driven {
-            st.particles.motion[i] = crate::dem::Motion { velocity: Some(Vector3::zeros()), angular_velocity: Some(Vector3::zeros()) };
+            st.particles.motion[i] = crate::dem::Motion::FIXED;
         }
         let c = Candidates::new(&st, &band, Side::Inside, 1.5e-3, &[]);
         // 3 × 4 × 20 lattice grains in the band, one row of 3 × 20 driven, and the flung grain.

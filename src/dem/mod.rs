@@ -19,7 +19,7 @@ pub mod timestep;
 pub mod walls;
 
 pub use material::{Material, PairTable};
-pub use particles::{Motion, Particles};
+pub use particles::{Along, Motion, Particles};
 pub use periodic::Periodic;
 pub use sim::{SimError, Simulation};
 pub use state::SimState;

@@ -4,23 +4,75 @@ use nalgebra::{UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
 
 /// How a particle's motion is governed: free, or with prescribed translational and/or
-/// angular velocity (a fixed particle prescribes both as zero). A prescribed component
-/// ignores forces; the force that the drive must supply is still computed (reactions).
+/// angular velocity (a fixed particle prescribes both as zero), or with its velocity prescribed
+/// along one direction only ([`Along`]). A prescribed component ignores forces; the force that
+/// the drive must supply is still computed (reactions).
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 pub struct Motion {
     /// Prescribed velocity, m/s.
     pub velocity: Option<Vector3<f64>>,
     /// Prescribed angular velocity, rad/s.
     pub angular_velocity: Option<Vector3<f64>>,
+    /// Velocity prescribed along one direction only, free across it (ignored where `velocity`
+    /// is set). Not written when absent, so states without it keep their bytes.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub along: Option<Along>,
+}
+
+/// A velocity component prescribed along the unit direction `axis`, the other two free: a
+/// grain that follows a moving platen along its normal and slides freely in its plane (a
+/// lubricated end of a specimen). The drive cancels the force along `axis` only.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Along {
+    /// Unit direction.
+    pub axis: Vector3<f64>,
+    /// Velocity along `axis`, m/s.
+    pub speed: f64,
+}
+
+impl Along {
+    /// `u` with its component along the axis replaced by the prescribed speed, m/s.
+    #[inline(always)]
+    pub fn impose(&self, u: Vector3<f64>) -> Vector3<f64> {
+        u + self.axis * (self.speed - self.axis.dot(&u))
+    }
+
+    /// `u` less its component along the axis (what the drive does not cancel).
+    #[inline(always)]
+    pub fn across(&self, u: Vector3<f64>) -> Vector3<f64> {
+        u - self.axis * self.axis.dot(&u)
+    }
 }
 
 impl Motion {
     /// A particle held in place, unable to translate or rotate.
-    pub const FIXED: Motion = Motion { velocity: Some(Vector3::new(0.0, 0.0, 0.0)), angular_velocity: Some(Vector3::new(0.0, 0.0, 0.0)) };
+    pub const FIXED: Motion =
+        Motion { velocity: Some(Vector3::new(0.0, 0.0, 0.0)), angular_velocity: Some(Vector3::new(0.0, 0.0, 0.0)), along: None };
 
-    /// Whether neither translation nor rotation is prescribed.
+    /// Whether neither translation nor rotation is prescribed, in any direction.
     pub fn is_free(&self) -> bool {
-        self.velocity.is_none() && self.angular_velocity.is_none()
+        self.velocity.is_none() && self.angular_velocity.is_none() && self.along.is_none()
+    }
+
+    /// The translational drive along one direction, where the velocity is not prescribed whole.
+    #[inline(always)]
+    pub fn along(&self) -> Option<Along> {
+        if self.velocity.is_some() { None } else { self.along }
+    }
+
+    /// 1/kg: the particle's inverse mass along the unit direction `n` as a contact partner sees
+    /// it: 1/m when free, 0 when its velocity is prescribed, (1 − (a·n)²)/m when it is
+    /// prescribed along `a` only (it yields across the axis).
+    #[inline(always)]
+    pub fn inverse_mass_along(&self, mass: f64, n: &Vector3<f64>) -> f64 {
+        match (self.velocity, self.along) {
+            (Some(_), _) => 0.0,
+            (None, Some(a)) => {
+                let c = a.axis.dot(n);
+                (1.0 - c * c).max(0.0) / mass
+            }
+            (None, None) => 1.0 / mass,
+        }
     }
 }
 

@@ -541,7 +541,7 @@ fn eval_pair(view: View, table: &PairTable, c: &mut PairContact, dt: f64) -> Opt
         n,
         delta,
         r_star: ri * rj / sum,
-        m_star: effective_mass(view, i, j),
+        m_star: effective_mass(view, i, j, &n),
         // (4.6) in kinematically exact form: v_c = v_i − v_j + (b_i ω_i + b_j ω_j) × n.
         v_c: view.v[i] - view.v[j] + (view.w[i] * ui + view.w[j] * uj).cross(&n),
         v_c_end: view.v_end[i] - view.v_end[j] + (view.w_end[i] * ui + view.w_end[j] * uj).cross(&n),
@@ -556,18 +556,25 @@ fn eval_pair(view: View, table: &PairTable, c: &mut PairContact, dt: f64) -> Opt
     Some((out, ContactSums { elastic: resp.energy, friction: resp.friction, damping: resp.damping, deepest }))
 }
 
-/// m* of a grain pair: m_i m_j/(m_i + m_j), with a grain of prescribed velocity infinitely
-/// heavy (it does not yield to the contact), as the implicit dashpot stage treats it. Two
-/// prescribed grains (inside a driven layer) keep the finite m*, so their damping stays
-/// finite; neither moves in response to it.
+/// m* of a grain pair along the normal `n`: m_i m_j/(m_i + m_j), with a grain of prescribed
+/// velocity infinitely heavy (it does not yield to the contact), as the implicit dashpot stage
+/// treats it. A grain prescribed along one axis only ([`crate::dem::Along`]) yields across it:
+/// m* = 1/(Σ (1 − (a·n)²)/m) ([`Motion::inverse_mass_along`]). Two prescribed grains (inside a
+/// driven layer) keep the finite m*, so their damping stays finite; neither moves in response
+/// to it.
 #[inline(always)]
-fn effective_mass(view: View, i: usize, j: usize) -> f64 {
+fn effective_mass(view: View, i: usize, j: usize, n: &Vector3<f64>) -> f64 {
     let (mi, mj) = (view.m[i], view.m[j]);
-    match (view.motion[i].velocity.is_some(), view.motion[j].velocity.is_some()) {
-        (true, false) => mj,
-        (false, true) => mi,
-        _ => mi * mj / (mi + mj),
+    let (a, b) = (&view.motion[i], &view.motion[j]);
+    if a.along.is_none() && b.along.is_none() {
+        return match (a.velocity.is_some(), b.velocity.is_some()) {
+            (true, false) => mj,
+            (false, true) => mi,
+            _ => mi * mj / (mi + mj),
+        };
     }
+    let inv = a.inverse_mass_along(mi, n) + b.inverse_mass_along(mj, n);
+    if inv > 0.0 { 1.0 / inv } else { mi * mj / (mi + mj) }
 }
 
 /// One grain–wall contact: the wall is a partner of infinite mass, m* = m_i, and by default of
@@ -650,11 +657,16 @@ fn kick_drift_chunk(
     let mut max_d2 = 0.0f64;
     let mut max_growth = 0.0f64;
     for a in 0..x.len() {
-        (v[a], v_end[a]) = match motion[a].velocity {
-            Some(vp) => (vp, vp),
-            None => {
+        (v[a], v_end[a]) = match (motion[a].velocity, motion[a].along) {
+            (Some(vp), _) => (vp, vp),
+            (None, None) => {
                 let kick = f[a] * (half / m[a]);
                 (v[a] + kick, v[a] + kick * 2.0)
+            }
+            // Prescribed along one axis: the force moves the grain across it only.
+            (None, Some(al)) => {
+                let kick = al.across(f[a]) * (half / m[a]);
+                (al.impose(v[a] + kick), al.impose(v[a] + kick * 2.0))
             }
         };
         (w[a], w_end[a]) = match motion[a].angular_velocity {
@@ -687,9 +699,13 @@ struct DashpotRow {
     /// Unit normal from i towards the partner.
     n: Vector3<f64>,
     wall_velocity: Vector3<f64>,
-    /// 1/m_i and 1/m_j, 1/kg (0 for prescribed motion and walls).
+    /// 1/m_i and 1/m_j along `n`, 1/kg (0 for prescribed motion and walls;
+    /// [`Motion::inverse_mass_along`]).
     inv_i: f64,
     inv_j: f64,
+    /// Bit 0: i is prescribed along one axis only ([`crate::dem::Along`]), bit 1: j is; such a
+    /// body yields across its axis, and its drive takes the impulse's component along it.
+    along: u8,
     /// Δt D_n, kg.
     h_damping: f64,
     /// 1/(1 + Δt D_n (1/m_i + 1/m_j)).
@@ -729,11 +745,13 @@ struct DashpotStage {
 /// walls and drives, update by update).
 fn implicit_dashpot_stage(st: &mut SimState, rows: &mut Vec<DashpotRow>, dt: f64) -> DashpotStage {
     let p = &mut st.particles;
-    let inv = |k: usize| if p.motion[k].velocity.is_some() { 0.0 } else { 1.0 / p.mass[k] };
     rows.clear();
-    let mut add = |i: u32, j: u32, contact: u32, s: &ContactState, wall_velocity: Vector3<f64>, inv_i: f64, inv_j: f64| {
+    let mut add = |i: u32, j: u32, contact: u32, s: &ContactState, wall_velocity: Vector3<f64>| {
         if s.touching && s.damping_coefficient > 0.0 {
             let h_damping = dt * s.damping_coefficient;
+            let inv = |k: u32| p.motion[k as usize].inverse_mass_along(p.mass[k as usize], &s.normal);
+            let (inv_i, inv_j) = (inv(i), if j == WALL_PARTNER { 0.0 } else { inv(j) });
+            let along = |k: u32| k != WALL_PARTNER && p.motion[k as usize].along().is_some();
             rows.push(DashpotRow {
                 i,
                 j,
@@ -742,6 +760,7 @@ fn implicit_dashpot_stage(st: &mut SimState, rows: &mut Vec<DashpotRow>, dt: f64
                 wall_velocity,
                 inv_i,
                 inv_j,
+                along: along(i) as u8 | (along(j) as u8) << 1,
                 h_damping,
                 gain: 1.0 / (1.0 + h_damping * (inv_i + inv_j)),
                 floor: -dt * s.normal_force,
@@ -751,12 +770,13 @@ fn implicit_dashpot_stage(st: &mut SimState, rows: &mut Vec<DashpotRow>, dt: f64
         }
     };
     for (k, c) in st.pairs.iter().enumerate() {
-        add(c.i, c.j, k as u32, &c.state, Vector3::zeros(), inv(c.i as usize), inv(c.j as usize));
+        add(c.i, c.j, k as u32, &c.state, Vector3::zeros());
     }
     for (k, c) in st.wall_contacts.iter().enumerate() {
-        add(c.grain, WALL_PARTNER, k as u32, &c.state, st.walls[c.wall as usize].velocity, inv(c.grain as usize), 0.0);
+        add(c.grain, WALL_PARTNER, k as u32, &c.state, st.walls[c.wall as usize].velocity);
     }
-    let v = &mut p.velocity;
+    let Particles { velocity: v, motion, mass, force, .. } = p;
+    let (motion, mass) = (&*motion, &*mass);
     let (mut kinetic_change, mut external_work) = (0.0, 0.0);
     // Moves contact r's impulse to `target`; returns the change.
     let mut set = |r: &mut DashpotRow, target: f64, v: &mut [Vector3<f64>]| -> f64 {
@@ -769,14 +789,28 @@ fn implicit_dashpot_stage(st: &mut SimState, rows: &mut Vec<DashpotRow>, dt: f64
         let nj = r.n.dot(&if r.j == WALL_PARTNER { r.wall_velocity } else { v[j] });
         r.impulse = target;
         // i receives −dP n, the partner +dP n. A prescribed body keeps its velocity: its drive
-        // supplies the opposite impulse and does the work.
-        if r.inv_i > 0.0 {
+        // supplies the opposite impulse and does the work. One prescribed along an axis a moves
+        // across it, along n⊥ = n − a(a·n) (n·n⊥ = 1 − (a·n)², so n·Δv = ∓dP inv as for a free
+        // body), and its drive takes the rest, ±dP (n − n⊥).
+        if r.along & 1 != 0 {
+            let nt = motion[i].along().map_or(r.n, |a| a.across(r.n));
+            let nti = nt.dot(&v[i]);
+            v[i] -= nt * (dp / mass[i]);
+            kinetic_change += dp * (0.5 * dp * r.inv_i - nti);
+            external_work += dp * (ni - nti);
+        } else if r.inv_i > 0.0 {
             v[i] -= r.n * (dp * r.inv_i);
             kinetic_change += dp * (0.5 * dp * r.inv_i - ni);
         } else {
             external_work += dp * ni;
         }
-        if r.inv_j > 0.0 {
+        if r.along & 2 != 0 {
+            let nt = motion[j].along().map_or(r.n, |a| a.across(r.n));
+            let ntj = nt.dot(&v[j]);
+            v[j] += nt * (dp / mass[j]);
+            kinetic_change += dp * (0.5 * dp * r.inv_j + ntj);
+            external_work -= dp * (nj - ntj);
+        } else if r.inv_j > 0.0 {
             v[j] += r.n * (dp * r.inv_j);
             kinetic_change += dp * (0.5 * dp * r.inv_j + nj);
         } else {
@@ -812,13 +846,15 @@ fn implicit_dashpot_stage(st: &mut SimState, rows: &mut Vec<DashpotRow>, dt: f64
         let s = if r.j == WALL_PARTNER { &mut st.wall_contacts[r.contact as usize].state } else { &mut st.pairs[r.contact as usize].state };
         s.damper_force = f;
         s.normal_force = (s.normal_force + f).max(0.0);
-        if r.inv_i == 0.0 {
-            p.force[i] -= r.n * f;
+        // What the drives take (their reactions): the whole force, or its part along the axis.
+        let driven = |k: usize| motion[k].along().map_or(r.n, |a| r.n - a.across(r.n));
+        if r.along & 1 != 0 || r.inv_i == 0.0 {
+            force[i] -= driven(i) * f;
         }
         if r.j == WALL_PARTNER {
             st.walls[st.wall_contacts[r.contact as usize].wall as usize].force += r.n * f;
-        } else if r.inv_j == 0.0 {
-            p.force[j] += r.n * f;
+        } else if r.along & 2 != 0 || r.inv_j == 0.0 {
+            force[j] += driven(j) * f;
         }
     }
     DashpotStage { kinetic_change, external_work, sweeps }
@@ -1572,9 +1608,18 @@ impl Simulation {
                 if gamma > 0.0 {
                     // Background damping with the predicted end-of-step velocities (as the
                     // dashpots); prescribed motions are not damped.
-                    if motion[p].velocity.is_none() {
-                        f[a] -= v_end[p] * (gamma * mass[p]);
-                        background += gamma * mass[p] * v_end[p].norm_squared();
+                    match (motion[p].velocity, motion[p].along) {
+                        (Some(_), _) => {}
+                        (None, None) => {
+                            f[a] -= v_end[p] * (gamma * mass[p]);
+                            background += gamma * mass[p] * v_end[p].norm_squared();
+                        }
+                        // Only the free components are damped.
+                        (None, Some(al)) => {
+                            let u = al.across(v_end[p]);
+                            f[a] -= u * (gamma * mass[p]);
+                            background += gamma * mass[p] * u.norm_squared();
+                        }
                     }
                     if motion[p].angular_velocity.is_none() {
                         t[a] -= w_end[p] * (gamma * inertia[p]);
@@ -1588,10 +1633,15 @@ impl Simulation {
                 // Powers with the half-step velocities the forces were evaluated with, so
                 // gravity's work is exactly m g·Δx.
                 grav += mass[p] * g.dot(&v[a]);
-                match motion[p].velocity {
+                match (motion[p].velocity, motion[p].along) {
                     // The drive cancels the total force f (contacts and gravity): it puts in −f·v.
-                    Some(vp) => drive -= f[a].dot(&vp),
-                    None => v[a] += f[a] * (half / mass[p]),
+                    (Some(vp), _) => drive -= f[a].dot(&vp),
+                    (None, None) => v[a] += f[a] * (half / mass[p]),
+                    // Along one axis it cancels f's component there only: −(f·a)(a·v).
+                    (None, Some(al)) => {
+                        drive -= al.axis.dot(&f[a]) * al.speed;
+                        v[a] = al.impose(v[a] + al.across(f[a]) * (half / mass[p]));
+                    }
                 }
                 match motion[p].angular_velocity {
                     Some(wp) => drive -= t[a].dot(&wp),

@@ -384,6 +384,11 @@ pub fn deck(scene: &Scene, st: &SimState, steps: u64, dump_every: u64) -> Result
         differences.push(format!("{} constant external loads are not exported", st.loads.len()));
     }
     let prescribed: Vec<usize> = (0..p.len()).filter(|&i| !p.motion[i].is_free()).collect();
+    if prescribed.iter().any(|&i| p.motion[i].along().is_some()) {
+        differences.push(
+            "velocities prescribed along one axis only (sliding ends) are exported whole: the grains are held across the axis too".into(),
+        );
+    }
     let rotation_prescribed = prescribed.iter().any(|&i| p.motion[i].angular_velocity.is_some_and(|w| w != Vector3::zeros()));
     if rotation_prescribed {
         differences.push("prescribed angular velocities are not exported (fix move holds the spin it finds)".into());

@@ -483,6 +483,10 @@ pub struct SpecimenSpec {
     /// How the load is applied.
     #[serde(default)]
     pub drive: DriveSpec,
+    /// `Clamped` (default): the membranes' end rows or the driven layers follow the drive in
+    /// all three directions; `Sliding`: along the axis only, free across it.
+    #[serde(default)]
+    pub ends: crate::prep::specimen::Ends,
 }
 
 fn default_coordination() -> Positive {
@@ -1366,6 +1370,14 @@ impl Scene {
                     ));
                 }
             }
+            if sp.ends == crate::prep::specimen::Ends::Sliding && sp.membrane.is_none() && matches!(sp.drive, DriveSpec::Platens) {
+                return Err(self.error_at(
+                    "ends",
+                    0,
+                    "specimen.ends".into(),
+                    "Sliding: nothing slides, the specimen has no membrane and no driven layers (drive: Platens)".into(),
+                ));
+            }
             self.grading(sp)?;
         }
         if !f.stages.is_empty() && f.specimen.is_none() {
@@ -1497,6 +1509,7 @@ impl Scene {
                 DriveSpec::Platens => Drive::Platens,
                 DriveSpec::Layers { thickness } => Drive::Layers { thickness: thickness.0 * lf },
             },
+            ends: sp.ends,
         }))
     }
 
@@ -1582,6 +1595,7 @@ impl Scene {
                 Motion {
                     velocity: p.prescribed_velocity.map(|v| vec3(v, vf)),
                     angular_velocity: p.prescribed_angular_velocity.map(|w| vec3(w, wf)),
+                    along: None,
                 }
             };
             if let Some(v) = st.particles.motion[i].velocity {
@@ -1739,6 +1753,7 @@ impl Scene {
         let plan = specimen.filter(|_| !f.stages.is_empty()).map(|sp| ExperimentPlan {
             stages: self.stages(),
             drive: sp.drive,
+            ends: sp.ends,
             section: final_shape.unwrap_or(sp.shape).section(),
             specimen_material: sp.material,
             dt_fraction: match f.time_step {

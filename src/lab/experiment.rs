@@ -32,8 +32,8 @@ use serde::{Deserialize, Serialize};
 use crate::analysis::membership::stayed_with_specimen;
 use crate::dem::bonds::BondParams;
 use crate::dem::membrane::Membrane;
-use crate::dem::{Motion, SimState, Simulation};
-use crate::prep::specimen::{Drive, Section, WallRole};
+use crate::dem::{Along, Motion, SimState, Simulation};
+use crate::prep::specimen::{Drive, Ends, Section, WallRole};
 
 /// One stage, SI.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -152,6 +152,10 @@ pub const LOAD_RAMP_STRAIN: f64 = 1e-3;
 pub struct ExperimentPlan {
     pub stages: Vec<Stage>,
     pub drive: Drive,
+    /// How the membranes' end rows or the driven layers follow the drive (absent from older
+    /// checkpoints: clamped, the only kind then).
+    #[serde(default, skip_serializing_if = "is_clamped")]
+    pub ends: Ends,
     pub section: Section,
     /// The specimen's grains (membrane nodes excluded).
     pub specimen_material: u16,
@@ -159,6 +163,10 @@ pub struct ExperimentPlan {
     pub dt_fraction: Option<f64>,
     /// What the preparation reported (inflation), kept for `experiment.json`.
     pub preparation: serde_json::Value,
+}
+
+fn is_clamped(e: &Ends) -> bool {
+    *e == Ends::Clamped
 }
 
 /// What happened in one stage.
@@ -719,10 +727,12 @@ impl Experiment {
         self.peak = (0.0, 0.0);
     }
 
-    /// Top moves at `v_top`, bottom at `v_bottom` along z (m/s). The membranes' end rows are
-    /// clamped to the platens (a membrane sealed to the end caps: free end rows slid along
-    /// the frictionless platens and let grains escape at the corners); the pressure on those
-    /// rows goes to the platens, as on the end caps of a real cell.
+    /// Top moves at `v_top`, bottom at `v_bottom` along z (m/s). The membranes' end rows
+    /// follow the platens, and the driven layers their velocity: in all three directions
+    /// ([`Ends::Clamped`]: a membrane sealed to the end caps; wholly free end rows slid along
+    /// the frictionless platens and let grains escape at the corners) or along z only
+    /// ([`Ends::Sliding`]: they slide across it). The pressure on those rows goes to the
+    /// platens, as on the end caps of a real cell.
     fn set_drive(&self, sim: &mut Simulation, v_top: f64, v_bottom: f64, top: &[usize], bottom: &[usize]) {
         let st = &mut sim.state;
         for w in &mut st.walls {
@@ -733,22 +743,32 @@ impl Experiment {
             }
         }
         let p = &mut st.particles;
+        let ends = self.plan.ends;
+        let mut drive = |k: usize, v: f64| {
+            let w = Vector3::zeros();
+            match ends {
+                Ends::Clamped => {
+                    let vel = Vector3::new(0.0, 0.0, v);
+                    p.motion[k] = Motion { velocity: Some(vel), angular_velocity: Some(w), along: None };
+                    p.velocity[k] = vel;
+                }
+                Ends::Sliding => {
+                    let along = Along { axis: Vector3::z(), speed: v };
+                    p.motion[k] = Motion { velocity: None, angular_velocity: Some(w), along: Some(along) };
+                    p.velocity[k] = along.impose(p.velocity[k]);
+                }
+            }
+            p.angular_velocity[k] = w;
+        };
         for (set, v) in [(top, v_top), (bottom, v_bottom)] {
             for &i in set {
-                let vel = Vector3::new(0.0, 0.0, v);
-                p.motion[i] = Motion { velocity: Some(vel), angular_velocity: Some(Vector3::zeros()) };
-                p.velocity[i] = vel;
-                p.angular_velocity[i] = Vector3::zeros();
+                drive(i, v);
             }
         }
         for m in &st.membranes {
             for (row, v) in [(m.rows - 1, v_top), (0, v_bottom)] {
                 for c in 0..m.cols {
-                    let k = m.nodes[row * m.cols + c] as usize;
-                    let vel = Vector3::new(0.0, 0.0, v);
-                    p.motion[k] = Motion { velocity: Some(vel), angular_velocity: Some(Vector3::zeros()) };
-                    p.velocity[k] = vel;
-                    p.angular_velocity[k] = Vector3::zeros();
+                    drive(m.nodes[row * m.cols + c] as usize, v);
                 }
             }
         }

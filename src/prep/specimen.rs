@@ -29,6 +29,7 @@ pub struct SpecimenPlan {
     /// (node material, node radius m, spacing m, stiffness N/m).
     pub membrane: Option<(u16, f64, f64, f64)>,
     pub drive: Drive,
+    pub ends: Ends,
 }
 
 /// Specimen geometry, m.
@@ -212,6 +213,20 @@ pub enum Drive {
     Platens,
     /// The grains within `thickness` (m) of the top and bottom get prescribed velocities.
     Layers { thickness: f64 },
+}
+
+/// How the specimen's ends follow the axial drive: the membranes' end rows (under platens)
+/// or the driven layers (under [`Drive::Layers`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+pub enum Ends {
+    /// They move with the drive in all three directions, held across the axis: a membrane
+    /// sealed to end caps of the specimen's width, layers glued to their loading plates.
+    #[default]
+    Clamped,
+    /// Along the axis only, free across it ([`crate::dem::Along`]): a membrane whose end rows
+    /// slide on the platens as the specimen's ends spread, layers on lubricated plates. With
+    /// `smooth` platens nothing holds the ends across the axis but the membranes' pressure.
+    Sliding,
 }
 
 /// The geometry class, for the cross-section.

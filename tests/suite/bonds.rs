@@ -75,7 +75,7 @@ fn bonded_cantilever_chain_settles_to_timoshenko_deflection() {
 /// the axial strain at the break and the mode.
 fn break_pair(v: f64) -> (f64, BreakMode, SimState) {
     let mut st = chain(1, 0.0);
-    st.particles.motion[1] = Motion { velocity: Some(Vector3::new(v, 0.0, 0.0)), angular_velocity: Some(Vector3::zeros()) };
+    st.particles.motion[1] = Motion { velocity: Some(Vector3::new(v, 0.0, 0.0)), angular_velocity: Some(Vector3::zeros()), along: None };
     st.particles.velocity[1] = Vector3::new(v, 0.0, 0.0);
     let mut sim = with_critical_step(st, 0.5);
     let l0 = 2.0 * R;

@@ -24,7 +24,7 @@ fn drag_on_floor(mu_s: f64, mu_d: f64, v: f64, steps: usize) -> (Vec<f64>, f64) 
     st.walls.push(floor(1));
     let r = 2e-4;
     let a = st.particles.push(Vector3::new(0.0, 0.0, r - 1.0 / k_n), r, 1500.0, 0);
-    st.particles.motion[a] = Motion { velocity: Some(Vector3::new(v, 0.0, 0.0)), angular_velocity: Some(Vector3::zeros()) };
+    st.particles.motion[a] = Motion { velocity: Some(Vector3::new(v, 0.0, 0.0)), angular_velocity: Some(Vector3::zeros()), along: None };
     let mut sim = Simulation::new(st, 1).unwrap();
     let mut fx = vec![];
     for n in 0..2 * steps {
@@ -78,7 +78,8 @@ fn spin_pair(c_s: f64, omega: f64, steps: usize) -> Vec<f64> {
     sand.rolling_shape = c_s;
     let (r1, r2) = (1e-4, 2e-4);
     let mut st = pair_state(vec![sand], r1, r2, -1.0 / k_n, Vector3::zeros(), Vector3::zeros(), 1e-6);
-    st.particles.motion[0] = Motion { velocity: Some(Vector3::zeros()), angular_velocity: Some(Vector3::new(0.0, omega, 0.0)) };
+    st.particles.motion[0] =
+        Motion { velocity: Some(Vector3::zeros()), angular_velocity: Some(Vector3::new(0.0, omega, 0.0)), along: None };
     st.particles.motion[1] = FIXED;
     let mut sim = Simulation::new(st, 1).unwrap();
     (0..steps)
@@ -117,8 +118,10 @@ fn meshing_gears_have_no_relative_contact_velocity() {
         m.static_friction = 0.5;
         m.dynamic_friction = 0.5;
         let mut st = pair_state(vec![m], 1e-3, 1e-3, -1e-6, Vector3::zeros(), Vector3::zeros(), 1e-7);
-        st.particles.motion[0] = Motion { velocity: Some(Vector3::zeros()), angular_velocity: Some(Vector3::new(0.0, 0.0, 10.0)) };
-        st.particles.motion[1] = Motion { velocity: Some(Vector3::zeros()), angular_velocity: Some(Vector3::new(0.0, 0.0, omega_j)) };
+        st.particles.motion[0] =
+            Motion { velocity: Some(Vector3::zeros()), angular_velocity: Some(Vector3::new(0.0, 0.0, 10.0)), along: None };
+        st.particles.motion[1] =
+            Motion { velocity: Some(Vector3::zeros()), angular_velocity: Some(Vector3::new(0.0, 0.0, omega_j)), along: None };
         let mut sim = Simulation::new(st, 1).unwrap();
         sim.run_steps(100).unwrap();
         sim.state.pair(0, 1).unwrap().state

@@ -487,3 +487,57 @@ fn band_indicators_shrink_with_the_rev_size(reference: &SimState, current: &SimS
         );
     }
 }
+
+#[test]
+fn sliding_ends_follow_the_platens_along_the_axis_and_move_across_it() {
+    // `ends: Sliding` on the reduced biaxial specimen, relaxed briefly and loaded to 0.5 %
+    // at 10 1/s (fast: the ends must move, not the specimen be quasi-static), a row every
+    // 20 µs (25 rows in the load). Every row, each
+    // membrane end-row node moves along z exactly with its platen (the drive prescribes that
+    // component; no force may change it), and across z it moves with the specimen: the end
+    // rows' nodes travel in x, where `Clamped` holds them exactly (also checked, same run
+    // length).
+    let stages = "Relax(damping: 50, energy_ratio: 1e-3, max_duration: 1, pressure: 0.1), Load(strain_rate: 0.01, until_strain: 0.005)";
+    let end_rows = |st: &SimState| -> Vec<(usize, bool)> {
+        st.membranes
+            .iter()
+            .flat_map(|m| {
+                (0..m.cols).flat_map(move |c| [(m.nodes[c] as usize, false), (m.nodes[(m.rows - 1) * m.cols + c] as usize, true)])
+            })
+            .collect()
+    };
+    let mut travel = [0.0f64; 2];
+    for (k, ends) in ["Clamped", "Sliding"].into_iter().enumerate() {
+        let scene = edited_scene("biaxial_unbonded_small", Some(stages), |t| {
+            t.replace("        membrane: (material:", &format!("        ends: {ends},\n        membrane: (material:"))
+                .replace("output_interval: 1.0", "output_interval: 0.02")
+        });
+        let mut start: Option<Vec<f64>> = None;
+        let _ = run(&scene, &format!("sliding-ends-{ends}"), |app| {
+            let exp = &app.world().resource::<DemExperiment>().0;
+            let st = &app.world().resource::<DemSimulation>().0.state;
+            if exp.stage().map(|s| s.kind()) != Some(shearlab::lab::experiment::StageKind::Load) {
+                return;
+            }
+            let p = &st.particles;
+            let platen =
+                |top: bool| st.walls.iter().find(|w| w.name == if top { "platen_top" } else { "platen_bottom" }).unwrap().velocity.z;
+            for (i, top) in end_rows(st) {
+                // To the rounding of replacing one component (a few ulp).
+                let (v, w) = (p.velocity[i].z, platen(top));
+                assert!(
+                    (v - w).abs() <= 4.0 * f64::EPSILON * w.abs(),
+                    "{ends}: end-row node {i} at step {} moves at {v} m/s along z, its platen at {w}",
+                    st.step
+                );
+            }
+            let x: Vec<f64> = end_rows(st).iter().map(|&(i, _)| p.position[i].x).collect();
+            let x0 = start.get_or_insert_with(|| x.clone());
+            travel[k] = x.iter().zip(x0.iter()).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
+        });
+    }
+    eprintln!("end rows' largest x travel: clamped {:e} m, sliding {:e} m", travel[0], travel[1]);
+    assert_eq!(travel[0], 0.0, "clamped end rows moved across the axis");
+    // A node's travel above 1 % of its radius (1e-6 m): what a clamp would not let through.
+    assert!(travel[1] > 1e-6, "sliding end rows did not move across the axis: {:e} m", travel[1]);
+}

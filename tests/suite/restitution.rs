@@ -8,8 +8,9 @@
 //! would be ~ζω₀Δt/2 ≈ 1e-3 and this test would fail.
 
 use nalgebra::Vector3;
-use shearlab::dem::Simulation;
 use shearlab::dem::material::NormalDamping;
+use shearlab::dem::state::DashpotScheme;
+use shearlab::dem::{Along, Motion, Simulation};
 
 use crate::common::*;
 
@@ -85,6 +86,25 @@ fn lin1_undamped_is_elastic() {
 /// velocity prescribed to 0) when `fixed`, or `density_ratio` times denser (free) otherwise.
 /// Returns the realised e: the rebound speed over the impact speed, of the relative motion.
 fn impact_restitution(law: Law, e: f64, v: f64, dt: f64, fixed: bool, density_ratio: f64) -> f64 {
+    let partner = if fixed { Partner::Prescribed(FIXED) } else { Partner::Free { density_ratio } };
+    impact_against(law, e, v, dt, partner, DashpotScheme::Explicit).0
+}
+
+/// The second sphere of [`impact_against`].
+#[derive(Debug, Clone, Copy)]
+enum Partner {
+    /// Free, this many times denser than the first.
+    Free { density_ratio: f64 },
+    /// Identical, with this motion (fixed, or prescribed along x or z, [`Along`]); both
+    /// spheres move with its prescribed velocity besides the impact, which stays head-on
+    /// along x.
+    Prescribed(Motion),
+}
+
+/// The head-on impact of [`impact_restitution`] against `partner` under `scheme`. Returns
+/// the realised e, the partner's velocity at the end (m/s) and the energy-balance residual
+/// over the impact as a fraction of the relative motion's kinetic energy.
+fn impact_against(law: Law, e: f64, v: f64, dt: f64, partner: Partner, scheme: DashpotScheme) -> (f64, Vector3<f64>, f64) {
     let mut m = match law {
         Law::Linear => linear_material("glass", 1e8, 2800.0),
         Law::Hertz => hertz_material("glass", 4.8e10, 0.2, 2800.0),
@@ -92,19 +112,34 @@ fn impact_restitution(law: Law, e: f64, v: f64, dt: f64, fixed: bool, density_ra
     m.normal_damping = NormalDamping::Restitution(e);
     let mut heavy = m.clone();
     heavy.name = "heavy".into();
+    let density_ratio = match partner {
+        Partner::Free { density_ratio } => density_ratio,
+        Partner::Prescribed(_) => 1.0,
+    };
     heavy.density *= density_ratio;
-    let (v1, v2) = if fixed { (v, 0.0) } else { (0.5 * v, -0.5 * v) };
-    let mut st = pair_state(vec![m, heavy], 0.01, 0.01, v * 10.5 * dt, Vector3::new(v1, 0.0, 0.0), Vector3::new(v2, 0.0, 0.0), dt);
+    // Velocities along x (sphere 1, partner) and a common velocity of both: the partner's
+    // prescribed one where it has one, so that the impact is head-on along x at speed v.
+    let (v1, v2, common) = match partner {
+        Partner::Free { .. } => (0.5 * v, -0.5 * v, Vector3::zeros()),
+        Partner::Prescribed(Motion { velocity: Some(vp), .. }) => (v, 0.0, vp),
+        Partner::Prescribed(Motion { along: Some(a), .. }) if a.axis == Vector3::x() => (v, 0.0, a.axis * a.speed),
+        Partner::Prescribed(Motion { along: Some(a), .. }) => (0.5 * v, -0.5 * v, a.axis * a.speed),
+        Partner::Prescribed(m) => panic!("{m:?}: not a partner this impact knows"),
+    };
+    let mut st =
+        pair_state(vec![m, heavy], 0.01, 0.01, v * 10.5 * dt, Vector3::new(v1, 0.0, 0.0) + common, Vector3::new(v2, 0.0, 0.0) + common, dt);
+    st.normal_dashpot = scheme;
     st.particles.material[1] = 1;
     let (mass, inertia) = (st.particles.mass[1] * density_ratio, st.particles.inertia[1] * density_ratio);
     (st.particles.mass[1], st.particles.inertia[1]) = (mass, inertia);
-    if fixed {
-        st.particles.motion[1] = FIXED;
+    if let Partner::Prescribed(motion) = partner {
+        st.particles.motion[1] = motion;
     }
     let mut sim = Simulation::new(st, 1).unwrap();
     record_impact(&mut sim, pair_overlap, pair_force, 200_000);
     let p = &sim.state.particles;
-    (p.velocity[0].x - p.velocity[1].x) / -v
+    let relative_kinetic = 0.5 * p.mass[0] * v * v;
+    ((p.velocity[0].x - p.velocity[1].x) / -v, p.velocity[1], sim.state.energy.balance_residual() / relative_kinetic)
 }
 
 #[derive(Debug, Clone, Copy)]
@@ -160,5 +195,46 @@ fn a_fixed_partner_is_infinitely_heavy() {
         assert!((fixed - 0.8).abs() < 1e-4, "{law:?}: against a fixed sphere e = {fixed}");
         // Same tolerance, plus the 1e-6 of m* the dense partner still yields.
         assert!((dense - 0.8).abs() < 1e-4 + 1e-6, "{law:?}: against a dense free sphere e = {dense}");
+    }
+}
+
+#[test]
+fn a_partner_prescribed_along_one_axis_is_heavy_along_it_and_free_across_it() {
+    // A sphere whose velocity is prescribed along one axis only (a membrane node sliding on a
+    // platen, `ends: Sliding`). Hit along its axis it is a fixed partner: m* = m_i, the target
+    // e (1e-4, as above), its speed along the axis kept exactly. Hit across it, it is a free
+    // identical sphere: m* = m/2, the free pair's rebound and momentum exchange (to 1e-9: the
+    // two paths differ only in how m* is rounded), while it keeps its speed along the axis
+    // (0.3 m/s here, not 0, so a drive that lost it would show). Both dashpot schemes; the
+    // implicit stage takes the axial share of its impulses into the drive.
+    for scheme in [DashpotScheme::Explicit, DashpotScheme::Implicit] {
+        for law in [Law::Linear, Law::Hertz] {
+            let dt = step_for(law, 2.0);
+            let along = |axis: Vector3<f64>| Partner::Prescribed(Motion { along: Some(Along { axis, speed: 0.3 }), ..Motion::default() });
+            let (fixed, _, r_fixed) = impact_against(law, 0.8, 2.0, dt, Partner::Prescribed(FIXED), scheme);
+            let (free, v_free, r_free) = impact_against(law, 0.8, 2.0, dt, Partner::Free { density_ratio: 1.0 }, scheme);
+            let (heavy, v_heavy, r_heavy) = impact_against(law, 0.8, 2.0, dt, along(Vector3::x()), scheme);
+            let (sliding, v_sliding, r_sliding) = impact_against(law, 0.8, 2.0, dt, along(Vector3::z()), scheme);
+            // The drive's work along the axis is booked: the energy-balance residual is the
+            // equivalent partner's (themselves ~3e-6 of the impact energy, the step's O(Δt²)
+            // error) to 1e-9 of the impact energy; a drive power left out or counted whole would
+            // leave the heavy partner's 0.3 m/s × its impulse, ~0.3 of it.
+            assert!((r_heavy - r_fixed).abs() < 1e-9, "{scheme:?} {law:?}: residual {r_heavy:e}, fixed partner {r_fixed:e}");
+            assert!((r_sliding - r_free).abs() < 1e-9, "{scheme:?} {law:?}: residual {r_sliding:e}, free partner {r_free:e}");
+            let tag = format!("{scheme:?} {law:?}");
+            if scheme == DashpotScheme::Explicit {
+                assert!((fixed - 0.8).abs() < 1e-4 && (free - 0.8).abs() < 1e-4, "{tag}: fixed {fixed}, free {free}");
+            }
+            assert!((heavy - fixed).abs() < 1e-9, "{tag}: held along the normal e = {heavy}, fixed partner {fixed}");
+            assert_eq!(v_heavy.x, 0.3, "{tag}: the speed along the axis is prescribed");
+            assert!((sliding - free).abs() < 1e-9, "{tag}: free across the normal e = {sliding}, free partner {free}");
+            assert!(
+                (v_sliding.x - v_free.x).abs() < 1e-9 * 2.0,
+                "{tag}: partner's x velocity {} against the free one's {}",
+                v_sliding.x,
+                v_free.x
+            );
+            assert_eq!(v_sliding.z, 0.3, "{tag}: the speed along the axis is prescribed");
+        }
     }
 }
