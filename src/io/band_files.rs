@@ -69,7 +69,8 @@ pub struct SliceField<'a> {
 ///   depth; spatial: grains within `slice_half_thickness_d50` of the plane through the
 ///   centroid), discs coloured by the value over their 2nd–98th percentile
 ///   ([`ColourRange::ROBUST`]), the band's centre line solid and its edges dashed in red, and
-///   those of the `more` crossing bands in orange.
+///   those of the `more` crossing bands in orange; none when the slice holds no grain (a
+///   specimen whose pieces flew apart leaves the plane through their centroid empty).
 ///
 /// Every file is written atomically ([`write_atomic`]). `input` must be the input the report
 /// was made from.
@@ -138,6 +139,11 @@ pub fn write_band_outputs(
     }
 
     let view = SliceView::new(report, more, input);
+    if view.grains.is_empty() {
+        // Nothing in the slice (a specimen that flew apart leaves the centroid's plane empty):
+        // the report and profile stand, there is no map to draw.
+        return Ok(written);
+    }
     let rot: Vec<f64> = input.rotations.iter().map(|r| r.norm()).collect();
     let maps = std::iter::once(SliceField { name: "rotation", label: "|ϕ| (rad)", values: &rot }).chain(fields.iter().copied());
     for f in maps {
@@ -332,6 +338,29 @@ mod tests {
         assert!(!dir.read_dir().unwrap().any(|e| e.unwrap().file_name().to_string_lossy().ends_with(".tmp")));
         let bad = [SliceField { name: "../x", label: "x", values: &energy }];
         assert_eq!(write_band_outputs(&dir, &report, &[], &s.input(), &bad).unwrap_err().kind(), io::ErrorKind::InvalidInput);
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn a_specimen_that_flew_apart_gets_its_report_without_maps() {
+        // A spatial band's maps show the grains within 1.5 d50 of the plane through the
+        // centroid. Two pieces 0.2 m apart across that plane (a cylinder whose halves slid
+        // off each other) leave it empty: the report, profile and polar files are written, the
+        // maps left out, and no error (it once failed the whole band output of a run with
+        // "no grains to draw").
+        let (positions, radii, mut rng) = grains(62, 3000, false);
+        let n0 = Vector3::new(-1.0, 0.0, 1.0).normalize();
+        let rotations = planted(&positions, &mut rng, n0, Vector3::new(3.5, 1.45, 7.0) * MM, sigma_5d50(), Vector3::y());
+        let s = Specimen { positions, rotations, radii, include: None };
+        let mut report = detect_band(&s.input(), &plane_strain_params()).unwrap();
+        report.params.search = BandSearch::Spatial;
+        let apart: Vec<Vector3<f64>> =
+            s.positions.iter().enumerate().map(|(i, x)| x + Vector3::y() * if i % 2 == 0 { 0.1 } else { -0.1 }).collect();
+        let flown = Specimen { positions: apart, ..s };
+        let dir = std::env::temp_dir().join(format!("band-test-apart-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let files = write_band_outputs(&dir, &report, &[], &flown.input(), &[]).unwrap();
+        assert_eq!(files, ["band.json", "band_profile.csv", "polarisation.csv", "band_profile.png", "polarisation.png"]);
         std::fs::remove_dir_all(&dir).unwrap();
     }
 }
