@@ -386,6 +386,17 @@ fn main() -> ExitCode {
     }
 }
 
+/// Lets a listing command end quietly when its reader goes away (`shearlab inspect … | head`),
+/// as Unix tools do: Rust ignores SIGPIPE, so `println!` to a closed pipe panicked. Only for
+/// commands that write nothing but their listing: a run must not die before its outputs.
+fn end_quietly_on_a_closed_pipe() {
+    #[cfg(all(unix, feature = "ecs"))]
+    // SAFETY: restores the default disposition of one signal before any thread is started.
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+    }
+}
+
 fn run(cli: Cli) -> Result<()> {
     #[cfg(feature = "window")]
     let command = cli.command.unwrap_or(Command::Lab {
@@ -524,6 +535,7 @@ fn run(cli: Cli) -> Result<()> {
             Ok(())
         }
         Command::Inspect { recording } => {
+            end_quietly_on_a_closed_pipe();
             let contents = shearlab::app::recording::read_recording(&recording)?;
             println!("{}: {} bytes, {} entities", recording.display(), contents.bytes, contents.entities.len());
             for (path, e) in &contents.entities {
@@ -533,6 +545,7 @@ fn run(cli: Cli) -> Result<()> {
             Ok(())
         }
         Command::Check { scene } => {
+            end_quietly_on_a_closed_pipe();
             let scene = shearlab::io::scene::Scene::load(&scene)?;
             let sim = scene.build(1)?;
             let c = sim.critical_time_step();

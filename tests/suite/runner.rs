@@ -732,3 +732,24 @@ fn a_library_run_into_a_used_folder_is_refused_and_runs_once_cleared() {
     shearlab::io::run_files::claim_run_dir(&out, true).unwrap();
     assert_eq!(run_scene(&scene, &out, 1, false).unwrap().status, "completed");
 }
+
+#[test]
+fn a_listing_piped_into_a_reader_that_stops_ends_quietly() {
+    // `shearlab check scene | head -1`: the reader closes the pipe before the listing ends.
+    // Rust ignores SIGPIPE, so the next println! failed and the command panicked with a
+    // backtrace (exit 101); it now ends as Unix tools do, by SIGPIPE, with nothing on stderr
+    // about a panic. The reader here closes at once, before the first line.
+    use std::os::unix::process::ExitStatusExt;
+    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_shearlab"))
+        .arg("check")
+        .arg(root().join("scenes/biaxial_unbonded_small.ron"))
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    drop(child.stdout.take());
+    let out = child.wait_with_output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!stderr.contains("panicked"), "{stderr}");
+    assert_eq!(out.status.signal(), Some(13), "ended by SIGPIPE, not {:?}; stderr: {stderr}", out.status);
+}
