@@ -294,13 +294,20 @@ mod tests {
     use crate::analysis::band::detect_band;
     use crate::analysis::band::tests::{MM, Specimen, grains, plane_strain_params, planted, sigma_5d50};
 
-    #[test]
-    fn outputs_are_written_and_read_back() {
-        let (positions, radii, mut rng) = grains(61, 3000, false);
+    /// 3 000 grains of a 7 × 14 mm plane-strain specimen (seed `seed`) with a planted 5 d50
+    /// band at 45°, and its report.
+    fn planted_band(seed: u64) -> (Specimen, BandReport) {
+        let (positions, radii, mut rng) = grains(seed, 3000, false);
         let n0 = Vector3::new(-1.0, 0.0, 1.0).normalize();
         let rotations = planted(&positions, &mut rng, n0, Vector3::new(3.5, 1.45, 7.0) * MM, sigma_5d50(), Vector3::y());
         let s = Specimen { positions, rotations, radii, include: None };
         let report = detect_band(&s.input(), &plane_strain_params()).unwrap();
+        (s, report)
+    }
+
+    #[test]
+    fn outputs_are_written_and_read_back() {
+        let (s, report) = planted_band(61);
         let dir = std::env::temp_dir().join(format!("band-test-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let energy: Vec<f64> = s.rotations.iter().map(|r| 1e-6 * r.norm()).collect();
@@ -348,11 +355,7 @@ mod tests {
         // off each other) leave it empty: the report, profile and polar files are written, the
         // maps left out, and no error (it once failed the whole band output of a run with
         // "no grains to draw").
-        let (positions, radii, mut rng) = grains(62, 3000, false);
-        let n0 = Vector3::new(-1.0, 0.0, 1.0).normalize();
-        let rotations = planted(&positions, &mut rng, n0, Vector3::new(3.5, 1.45, 7.0) * MM, sigma_5d50(), Vector3::y());
-        let s = Specimen { positions, rotations, radii, include: None };
-        let mut report = detect_band(&s.input(), &plane_strain_params()).unwrap();
+        let (s, mut report) = planted_band(62);
         report.params.search = BandSearch::Spatial;
         let apart: Vec<Vector3<f64>> =
             s.positions.iter().enumerate().map(|(i, x)| x + Vector3::y() * if i % 2 == 0 { 0.1 } else { -0.1 }).collect();
