@@ -57,6 +57,13 @@ pub struct MembraneTotals {
 }
 
 impl Membrane {
+    /// The nodes of the top row (`top`) or of the bottom row, in column order: the rows that
+    /// follow the platens.
+    pub fn end_row(&self, top: bool) -> impl Iterator<Item = usize> + '_ {
+        let r = if top { self.rows - 1 } else { 0 };
+        self.nodes[r * self.cols..(r + 1) * self.cols].iter().map(|&k| k as usize)
+    }
+
     /// A sheet over the nodes `nodes` (row-major) with springs between grid neighbours at their
     /// current distances.
     pub fn new(

@@ -641,9 +641,10 @@ impl Experiment {
         // +1 for the top platen and its rows, −1 for the bottom ones.
         let mut row = vec![0.0f64; st.particles.len()];
         for m in &st.membranes {
-            for c in 0..m.cols {
-                row[m.nodes[(m.rows - 1) * m.cols + c] as usize] = 1.0;
-                row[m.nodes[c] as usize] = -1.0;
+            for (top, sign) in [(true, 1.0), (false, -1.0)] {
+                for k in m.end_row(top) {
+                    row[k] = sign;
+                }
             }
         }
         let mut f = 0.0;
@@ -668,17 +669,10 @@ impl Experiment {
         match self.plan.drive {
             Drive::Platens => {
                 let find = |role: WallRole| st.walls.iter().find(|w| w.name == role.name());
-                // The membranes' end rows are clamped to the platens: what the grains push onto
-                // them reaches the loading machine too (their drive supplies −f).
-                let rows = |top: bool| -> f64 {
-                    st.membranes
-                        .iter()
-                        .map(|m| {
-                            let r = if top { m.rows - 1 } else { 0 };
-                            (0..m.cols).map(|c| st.particles.force[m.nodes[r * m.cols + c] as usize].z).sum::<f64>()
-                        })
-                        .sum()
-                };
+                // The membranes' end rows follow the platens along z: what the grains push onto
+                // them along z reaches the loading machine too (their drive supplies −f_z).
+                let rows =
+                    |top: bool| -> f64 { st.membranes.iter().map(|m| m.end_row(top).map(|k| st.particles.force[k].z).sum::<f64>()).sum() };
                 match (find(WallRole::PlatenTop), find(WallRole::PlatenBottom)) {
                     (Some(t), Some(b)) => (t.position.z - b.position.z, 0.5 * ((t.force.z + rows(true)) - (b.force.z + rows(false)))),
                     _ => (f64::NAN, f64::NAN),
@@ -766,9 +760,9 @@ impl Experiment {
             }
         }
         for m in &st.membranes {
-            for (row, v) in [(m.rows - 1, v_top), (0, v_bottom)] {
-                for c in 0..m.cols {
-                    drive(m.nodes[row * m.cols + c] as usize, v);
+            for (top, v) in [(true, v_top), (false, v_bottom)] {
+                for k in m.end_row(top) {
+                    drive(k, v);
                 }
             }
         }

@@ -499,12 +499,7 @@ fn sliding_ends_follow_the_platens_along_the_axis_and_move_across_it() {
     // length).
     let stages = "Relax(damping: 50, energy_ratio: 1e-3, max_duration: 1, pressure: 0.1), Load(strain_rate: 0.01, until_strain: 0.005)";
     let end_rows = |st: &SimState| -> Vec<(usize, bool)> {
-        st.membranes
-            .iter()
-            .flat_map(|m| {
-                (0..m.cols).flat_map(move |c| [(m.nodes[c] as usize, false), (m.nodes[(m.rows - 1) * m.cols + c] as usize, true)])
-            })
-            .collect()
+        st.membranes.iter().flat_map(|m| [false, true].into_iter().flat_map(move |top| m.end_row(top).map(move |k| (k, top)))).collect()
     };
     let mut travel = [0.0f64; 2];
     for (k, ends) in ["Clamped", "Sliding"].into_iter().enumerate() {
