@@ -594,12 +594,12 @@ fn run(cli: Cli) -> Result<()> {
             use shearlab::lab::limits::{HORIZON_STEPS, limits_suite};
             let rows = limits_suite(grains, HORIZON_STEPS).map_err(anyhow::Error::msg)?;
             println!(
-                "{:<32} {:<18} {:>10} {:>5} {:>8} {:>8} {:>10} {:>8} {:>10}  limit mode",
-                "case", "scheme", "limit [s]", "z", "stable", "fails", "/undamped", "/set-up", "/running"
+                "{:<32} {:<18} {:>10} {:>5} {:>8} {:>8} {:>10} {:>8} {:>10} {:>8}  limit mode",
+                "case", "scheme", "limit [s]", "z", "stable", "fails", "/undamped", "/set-up", "/running", "/modes"
             );
             for r in &rows {
                 println!(
-                    "{:<32} {:<18} {:>10.3e} {:>5.2} {:>8.3} {:>8.3} {:>10.3} {:>8.3} {:>10.3}  {}",
+                    "{:<32} {:<18} {:>10.3e} {:>5.2} {:>8.3} {:>8.3} {:>10.3} {:>8.3} {:>10.3} {:>8.3}  {}",
                     r.case.label(),
                     r.scheme.label(),
                     r.estimates.limit,
@@ -609,6 +609,7 @@ fn run(cli: Cli) -> Result<()> {
                     r.failing_over_undamped(),
                     r.failing_over_setup(),
                     r.failing_over_running(),
+                    r.failing_over_modes(),
                     r.estimates.mode
                 );
                 if let Some(why) = &r.failure {

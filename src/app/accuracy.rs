@@ -261,13 +261,13 @@ pub fn write_limits_suite(out: &Path, rows: &[crate::lab::limits::LimitRow]) -> 
     std::fs::create_dir_all(out)?;
     let field = |m: &Option<String>| m.as_deref().map_or(String::new(), |m| m.replace([',', '"', '\n'], " "));
     let mut csv = String::from(
-        "case,scheme,limit_s,limit_mode,undamped_limit_s,setup_limit_s,setup_mode,running_critical_s,contacts_per_grain,stable_ratio,failing_ratio,failing_over_undamped,failing_over_setup,failing_over_running,failure\n",
+        "case,scheme,limit_s,limit_mode,undamped_limit_s,setup_limit_s,setup_mode,running_critical_s,modes_limit_s,contacts_per_grain,stable_ratio,failing_ratio,failing_over_undamped,failing_over_setup,failing_over_running,failing_over_modes,failure\n",
     );
     let mut trials = String::from("case,scheme,ratio,dt_s,max_residual_over_supplied,failed,reported_dt_ratio,failure\n");
     for r in rows {
         let e = &r.estimates;
         csv += &format!(
-            "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}\n",
+            "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}\n",
             r.case.label(),
             r.scheme.label(),
             e.limit,
@@ -276,12 +276,14 @@ pub fn write_limits_suite(out: &Path, rows: &[crate::lab::limits::LimitRow]) -> 
             e.setup,
             e.setup_mode.replace(',', " "),
             e.running,
+            e.modes,
             e.contacts_per_grain,
             r.stable_ratio,
             r.failing_ratio,
             r.failing_over_undamped(),
             r.failing_over_setup(),
             r.failing_over_running(),
+            r.failing_over_modes(),
             field(&r.failure)
         );
         for t in &r.trials {

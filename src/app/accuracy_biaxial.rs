@@ -11,6 +11,7 @@
 
 use std::path::Path;
 
+use crate::dem::state::StepEstimate;
 use crate::io::atomic::write_atomic;
 use crate::io::chart::{Chart, Series};
 use crate::io::experiment_files::EXPERIMENT_BOUNDARY_D50;
@@ -18,18 +19,23 @@ use crate::io::scene::Scene;
 use crate::lab::protocols::{Prepared, Protocol, ProtocolResult, load, prepare};
 
 fn protocol(label: &str, step: f64, rate: f64, mass: f64) -> Protocol {
-    Protocol { label: label.into(), step_factor: step, rate_factor: rate, mass_factor: mass, auto_safety: None }
+    Protocol { label: label.into(), step_factor: step, rate_factor: rate, mass_factor: mass, auto_safety: None, estimate: None }
 }
 
 /// The safety factor of the automatic step the suite measures (`time_step: Auto(0.9)`).
 pub const AUTO_SAFETY: f64 = 0.9;
+
+/// The safety factor of the automatic step on the fastest mode (`time_step: AutoModes(0.8)`):
+/// below the 0.85 that a Hertz contact opening and closing needs (README, *Where methods fail*).
+pub const MODES_SAFETY: f64 = 0.8;
 
 /// The converged run's factors: half the scene's step at half its strain rate.
 pub const CONVERGED: (f64, f64) = (0.5, 0.5);
 
 /// The protocols of the suite for a scene whose step is `scene_auto` (`time_step: Auto(s)`;
 /// `None`: a fixed step): the scene's; its step × 0.5, 1.5, 2 (for an automatic step, the
-/// safety factor × them); the automatic step at [`AUTO_SAFETY`] of the running critical step;
+/// safety factor × them); the automatic step at [`AUTO_SAFETY`] of the running critical step
+/// (the Gershgorin bound) and at [`MODES_SAFETY`] of the fastest mode (Lanczos);
 /// its rate × 0.5, 2, 4; its masses × 4 (which must equal rate × 2: [`crate::lab::protocols`]);
 /// and the converged run.
 pub fn protocols(scene_auto: Option<f64>) -> Vec<Protocol> {
@@ -39,7 +45,8 @@ pub fn protocols(scene_auto: Option<f64>) -> Vec<Protocol> {
         step("step x0.5", 0.5, 1.0),
         step("step x1.5", 1.5, 1.0),
         step("step x2", 2.0, 1.0),
-        Protocol { auto_safety: Some(AUTO_SAFETY), ..protocol("auto 0.9", 1.0, 1.0, 1.0) },
+        Protocol { auto_safety: Some(AUTO_SAFETY), estimate: Some(StepEstimate::Bound), ..protocol("auto 0.9", 1.0, 1.0, 1.0) },
+        Protocol { auto_safety: Some(MODES_SAFETY), estimate: Some(StepEstimate::Modes), ..protocol("modes 0.8", 1.0, 1.0, 1.0) },
         step("rate x0.5", 1.0, 0.5),
         step("rate x2", 1.0, 2.0),
         step("rate x4", 1.0, 4.0),

@@ -308,7 +308,7 @@ pub fn evaluate_bond(
 }
 
 /// Section A, I, J and Φ of a bond (m², m⁴, m⁴, 1).
-fn section(r: &BondReference, m: &BondMaterial) -> (f64, f64, f64, f64) {
+pub(crate) fn section(r: &BondReference, m: &BondMaterial) -> (f64, f64, f64, f64) {
     let rb = r.radius;
     let area = std::f64::consts::PI * rb * rb;
     let inertia = 0.25 * std::f64::consts::PI * rb.powi(4);

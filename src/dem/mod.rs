@@ -9,6 +9,7 @@ pub mod contact;
 pub mod laws;
 pub mod material;
 pub mod membrane;
+pub mod modes;
 pub mod neighbor;
 pub mod particles;
 pub mod periodic;

@@ -38,7 +38,7 @@ use super::material::{Material, MaterialError, PairTable};
 use super::neighbor::CellGrid;
 use super::particles::{Motion, Particles};
 use super::periodic::Image;
-use super::state::{DashpotScheme, EnergyLedger, LeverArm, SimState, WallRadius};
+use super::state::{DashpotScheme, EnergyLedger, LeverArm, SimState, StepEstimate, WallRadius};
 use super::timestep::{CriticalStep, StepLimit, critical_time_step, critical_time_step_under};
 use super::walls::{Wall, WallColliders};
 
@@ -1061,12 +1061,23 @@ impl Simulation {
         super::timestep::network_limit(&self.state, &self.ws.table, |g, w| self.wall_overlap(g, w))
     }
 
+    /// The stability limit from the network's fastest mode ([`super::timestep::modes_limit`]:
+    /// Lanczos on the tangent stiffness). Costs [`super::modes::LANCZOS_STEPS`] matrix-free
+    /// products over the touching contacts, bonds and springs.
+    pub fn modes_limit(&self) -> Option<StepLimit> {
+        super::timestep::modes_limit(&self.state, &self.ws.table, |g, w| self.wall_hit(g, w))
+    }
+
     /// The running critical step: the smallest of the set-up estimate's limits
     /// ([`Self::critical_time_step`], which also holds bonds, membranes and the Rayleigh step)
     /// and [`Self::network_limit`].
     pub fn running_critical_step(&self) -> Option<StepLimit> {
         let setup = self.critical_time_step().smallest();
-        match (setup, self.network_limit()) {
+        let network = match self.state.step_estimate {
+            StepEstimate::Bound => self.network_limit(),
+            StepEstimate::Modes => self.modes_limit(),
+        };
+        match (setup, network) {
             (Some(a), Some(b)) => Some(if b.dt < a.dt { b } else { a }),
             (a, b) => a.or(b),
         }
@@ -1790,6 +1801,13 @@ impl Simulation {
             out.external_power += l.force.dot(&p.velocity[i]) + l.torque.dot(&p.angular_velocity[i]);
         }
         out
+    }
+
+    /// A touching wall contact's overlap (m) and unit normal from `grain` towards `wall`, by
+    /// the step's own query; `None` where they do not touch.
+    pub fn wall_hit(&self, grain: usize, wall: usize) -> Option<(f64, Vector3<f64>)> {
+        let p = &self.state.particles;
+        self.ws.colliders.query(wall, &p.position[grain], p.radius[grain], 0.0).filter(|h| h.overlap > 0.0).map(|h| (h.overlap, h.normal))
     }
 
     /// Overlap δ (m) of grain `grain` with wall `wall` from the step's own geometric query:

@@ -126,6 +126,31 @@ pub struct SimState {
     /// state without it reads and writes as before).
     #[serde(default, skip_serializing_if = "Periodic::is_none")]
     pub periodic: Periodic,
+    /// Which estimate of the stability limit the running critical step is
+    /// ([`crate::dem::Simulation::running_critical_step`]): `time_step: Auto` follows it and the
+    /// step check compares with it. Not written when it is the default bound, so states keep
+    /// their bytes.
+    #[serde(default, skip_serializing_if = "StepEstimate::is_bound")]
+    pub step_estimate: StepEstimate,
+}
+
+/// The running estimate of the explicit step's stability limit (MODEL.md §8).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+pub enum StepEstimate {
+    /// Block Gershgorin over the touching contacts, bonds and springs
+    /// ([`crate::dem::timestep::network_limit`]): a proven bound, 1.8 × strict in a dense packing.
+    #[default]
+    Bound,
+    /// The network's fastest mode by Lanczos ([`crate::dem::timestep::modes_limit`]): sharp, so
+    /// its safety factor must leave the margin the bound had (a Hertz contact that opens and
+    /// closes fails at 0.89 of its exact limit).
+    Modes,
+}
+
+impl StepEstimate {
+    pub fn is_bound(&self) -> bool {
+        *self == StepEstimate::Bound
+    }
 }
 
 /// Where a contact's forces act: the branch length b from each body's centre to the contact
@@ -306,6 +331,7 @@ impl SimState {
             wall_radius: WallRadius::TwiceGrain,
             lever_arm: LeverArm::MidOverlap,
             periodic: Periodic::none(),
+            step_estimate: StepEstimate::Bound,
         }
     }
 

@@ -16,7 +16,7 @@ use serde::{Deserialize, Deserializer, Serialize};
 use crate::dem::bonds::BondParams;
 use crate::dem::laws::bond::BondMaterial;
 use crate::dem::material::{HertzModulus, Material, NormalDamping, NormalLawKind, TangentialStiffness};
-use crate::dem::state::{ContactProbe, ExternalLoad};
+use crate::dem::state::{ContactProbe, ExternalLoad, StepEstimate};
 use crate::dem::{Motion, SimState, Simulation, Wall, WallShape};
 use crate::lab::experiment::{ExperimentPlan, Stage};
 use crate::prep::grading::Grading;
@@ -357,14 +357,28 @@ pub enum TimeStepSpec {
     /// oscillates up to √z faster; [`crate::dem::Simulation::running_critical_step`]).
     /// Deterministic: the step changes only at output rows, from the state alone.
     Auto(Positive),
+    /// Automatic as `Auto`, on the network's fastest mode itself instead of its Gershgorin
+    /// bound: ω_max by Lanczos on the tangent stiffness of the contacts, bonds and membrane
+    /// springs ([`crate::dem::state::StepEstimate::Modes`]). Sharp, where the bound is up to
+    /// 1.8 × strict in a dense packing, so the fraction must carry the margin itself
+    /// (README, *Where methods fail*).
+    AutoModes(Positive),
 }
 
 impl TimeStepSpec {
     /// The safety factor of an automatic step.
     pub fn auto_safety(&self) -> Option<f64> {
         match self {
-            TimeStepSpec::Auto(x) => Some(x.0),
+            TimeStepSpec::Auto(x) | TimeStepSpec::AutoModes(x) => Some(x.0),
             _ => None,
+        }
+    }
+
+    /// The running estimate this step follows or is checked against.
+    pub fn estimate(&self) -> StepEstimate {
+        match self {
+            TimeStepSpec::AutoModes(_) => StepEstimate::Modes,
+            _ => StepEstimate::Bound,
         }
     }
 }
@@ -905,7 +919,7 @@ impl Scene {
             return Err(self.error_at(
                 "time_step",
                 0,
-                "time_step.Auto".into(),
+                if matches!(f.time_step, TimeStepSpec::AutoModes(_)) { "time_step.AutoModes" } else { "time_step.Auto" }.into(),
                 format!("value {x} must lie in (0, 1]: it is the fraction of the running critical step"),
             ));
         }
@@ -1703,16 +1717,17 @@ impl Scene {
         st.skin = f.skin.map_or(0.1 * mean_r, |s| s.0 * lf);
         // The critical step needs the mixed laws: probe with a tiny step first.
         st.dt = f64::MIN_POSITIVE;
+        st.step_estimate = f.time_step.estimate();
         let probe = Simulation::new(st.clone(), 1).map_err(|e| self.error_at("materials", 0, "materials".into(), e.to_string()))?;
         // An automatic step starts from the running estimate (the contact network of a
         // prepared specimen included); a fraction of the critical step keeps the set-up one.
         let critical = match f.time_step {
-            TimeStepSpec::Auto(_) => probe.running_critical_step(),
+            TimeStepSpec::Auto(_) | TimeStepSpec::AutoModes(_) => probe.running_critical_step(),
             _ => probe.critical_time_step().smallest(),
         };
         st.dt = match f.time_step {
             TimeStepSpec::Absolute(dt) => dt.0 * u.factor(Dim::Time),
-            TimeStepSpec::FractionOfCritical(frac) | TimeStepSpec::Auto(frac) => match critical {
+            TimeStepSpec::FractionOfCritical(frac) | TimeStepSpec::Auto(frac) | TimeStepSpec::AutoModes(frac) => match critical {
                 Some(c) => frac.0 * c.dt,
                 None => {
                     return Err(self.error_at(
@@ -1757,7 +1772,7 @@ impl Scene {
             section: final_shape.unwrap_or(sp.shape).section(),
             specimen_material: sp.material,
             dt_fraction: match f.time_step {
-                TimeStepSpec::FractionOfCritical(x) | TimeStepSpec::Auto(x) => Some(x.0),
+                TimeStepSpec::FractionOfCritical(x) | TimeStepSpec::Auto(x) | TimeStepSpec::AutoModes(x) => Some(x.0),
                 TimeStepSpec::Absolute(_) => None,
             },
             preparation,

@@ -108,6 +108,16 @@ impl LimitCase {
         if *self == LimitCase::HertzPair { 0.85 } else { 1.0 }
     }
 
+    /// The documented stable limit as a multiple of the fastest-mode estimate at the start
+    /// (`time_step: AutoModes`' estimate, [`crate::dem::Simulation::modes_limit`]), which is
+    /// sharp: a case fails within 10 % of it. 0.85 for the Hertz pair, as above; 0.95 for the
+    /// others: the membrane sheet's run is stopped at 0.992 of it, still below the linear limit,
+    /// because near the limit Verlet's energy error grows as 1/(1 − (ω_max Δt/2)²) and passes
+    /// the guard's tolerance.
+    pub fn documented_modes_limit(&self) -> f64 {
+        if *self == LimitCase::HertzPair { 0.85 } else { 0.95 }
+    }
+
     /// The case's initial state with `scheme` (Δt a placeholder; [`run_at`] sets it). `grains`
     /// sizes the dense packing (e) only.
     pub fn state(&self, scheme: LimitScheme, grains: usize) -> SimState {
@@ -289,6 +299,9 @@ pub struct Estimates {
     /// any contact network exists: what `FractionOfCritical` scales) and its mode.
     pub setup: f64,
     pub setup_mode: String,
+    /// The network's fastest mode (Lanczos, with the same dampers' rate:
+    /// [`crate::dem::Simulation::modes_limit`], what `AutoModes` follows).
+    pub modes: f64,
     pub contacts_per_grain: f64,
 }
 
@@ -318,6 +331,7 @@ pub fn estimates(st: &SimState) -> Result<Estimates, String> {
         running,
         setup: setup.dt,
         setup_mode: setup.mode,
+        modes: damped.modes_limit().map_or(f64::NAN, |l| l.dt),
         contacts_per_grain: contacts_per_grain(&damped),
     })
 }
@@ -391,6 +405,11 @@ impl LimitRow {
     /// The failing Δt over the running critical step at the start.
     pub fn failing_over_running(&self) -> f64 {
         self.failing_ratio * self.estimates.limit / self.estimates.running
+    }
+
+    /// The failing Δt over the fastest-mode limit at the start (`AutoModes`' estimate).
+    pub fn failing_over_modes(&self) -> f64 {
+        self.failing_ratio * self.estimates.limit / self.estimates.modes
     }
 }
 

@@ -32,6 +32,7 @@ use std::time::Instant;
 
 use crate::analysis::specimen_band::{BandScore, BandSummary, analyse_specimen_band};
 use crate::dem::sim::SimCheckpoint;
+use crate::dem::state::StepEstimate;
 use crate::dem::{SimState, Simulation};
 use crate::lab::experiment::{Experiment, ExperimentPlan, Measurement, StageKind, StrengthAngles, smoothed_peak};
 
@@ -50,13 +51,16 @@ pub struct Protocol {
     /// (from the first, at most one interval into the loading) as a scene's `time_step: Auto(s)`
     /// does; `step_factor` is then unused.
     pub auto_safety: Option<f64>,
+    /// The running estimate the step follows and is checked against; `None` keeps the scene's
+    /// (`Auto`: the bound, `AutoModes`: the fastest mode).
+    pub estimate: Option<StepEstimate>,
 }
 
 impl Protocol {
     /// The protocol of a scene whose step is `auto_safety` = `time_step: Auto(s)` (`None`: a
     /// fixed step).
     pub fn scene(auto_safety: Option<f64>) -> Protocol {
-        Protocol { label: "scene".into(), step_factor: 1.0, rate_factor: 1.0, mass_factor: 1.0, auto_safety }
+        Protocol { label: "scene".into(), step_factor: 1.0, rate_factor: 1.0, mass_factor: 1.0, auto_safety, estimate: None }
     }
 }
 
@@ -185,6 +189,9 @@ pub fn load(prepared: &Prepared, protocol: &Protocol, threads: usize, boundary_d
         return Err(format!("protocol {}: every factor must be positive and finite: {protocol:?}", protocol.label));
     }
     let mut state = prepared.state.clone();
+    if let Some(estimate) = protocol.estimate {
+        state.step_estimate = estimate;
+    }
     scale_masses(&mut state, s);
     let root = s.sqrt();
     state.dt *= protocol.step_factor * root;

@@ -112,6 +112,7 @@ fn mass_scaling_is_the_strain_rate_in_disguise_and_the_scene_protocol_loads_as_t
         rate_factor: rate,
         mass_factor: mass,
         auto_safety: None,
+        estimate: None,
     };
     // The scene's own protocol follows its `time_step: Auto(0.9)`; the pair compared for the
     // scaling keeps the step of the start of loading (× √s for the masses).

@@ -581,6 +581,48 @@ fn an_automatic_step_follows_the_running_critical_step() {
 }
 
 #[test]
+fn an_automatic_step_on_the_fastest_mode_steps_further_and_the_same_on_two_threads() {
+    // dense_box under AutoModes(0.5): the step of every interval is half the running critical
+    // step of the row that starts it, now the network's fastest mode by Lanczos, the same bits
+    // on one thread and on two (the estimate is serial; the pool's threshold lowered to 0 so
+    // the 2-thread run is parallel). Its limit lies above the Gershgorin bound that Auto(0.5)
+    // follows on the same scene (the dense packing's fails at 1.85 × the bound: README,
+    // *Where methods fail*), by more than the 1.3 × this test asks.
+    let path = root().join("scenes/dense_box.ron");
+    let text = std::fs::read_to_string(&path).unwrap().replace("time_step: FractionOfCritical(0.1)", "time_step: AutoModes(0.5)");
+    assert!(text.contains("AutoModes(0.5)"));
+    let scene = Scene::parse(&path, text).unwrap();
+    let runs: Vec<(PathBuf, RunSummary)> = [(1, "a"), (2, "b")]
+        .iter()
+        .map(|(threads, tag)| {
+            let out = out_dir(&format!("auto-modes-{tag}"));
+            let mut app = headless_app(&scene, &out, *threads, false).unwrap();
+            app.world_mut().resource_mut::<DemSimulation>().0.set_parallel_threshold(0);
+            let s = run_to_end(app, &out).unwrap();
+            assert_eq!(s.status, "completed", "{tag}: {:?}", s.error);
+            (out, s)
+        })
+        .collect();
+    let (out, s) = &runs[0];
+    assert!(read(out, "timeseries.csv") == read(&runs[1].0, "timeseries.csv"), "one thread and two threads differ");
+    assert!(s.running_critical_mode.as_deref().is_some_and(|m| m.contains("Lanczos")), "{:?}", s.running_critical_mode);
+    assert!(s.time_step_warning.is_none(), "{:?}", s.time_step_warning);
+    let rows = timeseries_columns(out, &["step", "dt", "critical_dt"]);
+    for w in rows.windows(2) {
+        assert_eq!(w[1][1], 0.5 * w[0][2], "at step {}", w[1][0]);
+    }
+    let (_, bound) = dense_box_with_step("time_step: Auto(0.5)", "auto-modes-bound");
+    let (sharp, gershgorin) = (s.running_critical_dt_min.unwrap(), bound.running_critical_dt_min.unwrap());
+    eprintln!("smallest running limit: fastest mode {sharp:e} s, bound {gershgorin:e} s; steps {} against {}", s.steps, bound.steps);
+    assert!(
+        sharp > 1.3 * gershgorin && s.steps < bound.steps,
+        "{sharp:e} against {gershgorin:e}; {} steps against {}",
+        s.steps,
+        bound.steps
+    );
+}
+
+#[test]
 fn an_automatic_step_follows_a_bond_stage_at_once_not_at_the_next_row() {
     // The reduced bonded cylinder under Auto(0.9): its Bond stage joins every pair of
     // neighbours (~4 000 bonds) in one step, ~170 steps in, and the running critical step falls

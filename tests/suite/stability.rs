@@ -186,18 +186,25 @@ fn an_overlap_beyond_the_bound_stops_the_run() {
 
 /// ω_max² of the contact network: the largest eigenvalue of M^(-1/2) K M^(-1/2) for the
 /// tangent stiffness K of every touching contact (normal, tangential with the rotation
-/// coupling through the radii, rolling), by power iteration on the matrix-free product. The
+/// coupling through the lever arms, rolling), by power iteration on the matrix-free product,
+/// written here apart from the core's Lanczos operator (`dem::modes`) as its reference. The
 /// operator is the Hessian of ½ Σ [k_n (s·n)² + k_t |s_t|² + K_ϕ |θ_t|²] with the slip
-/// s = u_i − u_j + (r_i θ_i + r_j θ_j) × n: symmetric, positive semi-definite.
+/// s = u_i − u_j + (b_i θ_i + b_j θ_j) × n: symmetric, positive semi-definite.
 fn fastest_mode_squared(sim: &Simulation, iterations: usize) -> (f64, f64) {
     use shearlab::dem::material::{PairNormal, PairTangential};
     let st = &sim.state;
     let p = &st.particles;
     let n = p.len();
     let table = sim.pair_table();
-    // (i, partner j or a wall, normal, k_n, k_t, K_ϕ)
-    let mut contacts: Vec<(usize, Option<usize>, Vector3<f64>, f64, f64, f64)> = vec![];
-    let mut push = |i: usize, j: Option<usize>, nrm: Vector3<f64>, delta: f64, r_star: f64, pp: &shearlab::dem::material::PairParams| {
+    // (i, partner j or a wall, normal, k_n, k_t, K_ϕ, lever arms b_i, b_j)
+    let mut contacts: Vec<(usize, Option<usize>, Vector3<f64>, f64, f64, f64, f64, f64)> = vec![];
+    let mut push = |i: usize,
+                    j: Option<usize>,
+                    nrm: Vector3<f64>,
+                    delta: f64,
+                    r_star: f64,
+                    pp: &shearlab::dem::material::PairParams,
+                    arms: (f64, f64)| {
         let k_n = match pp.normal {
             PairNormal::Hertz { e_star, .. } => 2.0 * e_star * (r_star * delta).sqrt(),
             PairNormal::Linear { k, .. } => k,
@@ -207,7 +214,7 @@ fn fastest_mode_squared(sim: &Simulation, iterations: usize) -> (f64, f64) {
             PairTangential::Mindlin { g_star } => 8.0 * g_star * (r_star * delta).sqrt(),
         };
         let k_phi = pp.rolling_stiffness * (pp.rolling_shape * 2.0 * r_star).powi(2) / 4.0;
-        contacts.push((i, j, nrm, k_n, k_t, k_phi));
+        contacts.push((i, j, nrm, k_n, k_t, k_phi, arms.0, arms.1));
     };
     for c in st.pairs.iter().filter(|c| c.state.touching) {
         let (i, j) = (c.i as usize, c.j as usize);
@@ -215,7 +222,8 @@ fn fastest_mode_squared(sim: &Simulation, iterations: usize) -> (f64, f64) {
         let delta = p.radius[i] + p.radius[j] - d.norm();
         if delta > 0.0 {
             let r_star = p.radius[i] * p.radius[j] / (p.radius[i] + p.radius[j]);
-            push(i, Some(j), d.normalize(), delta, r_star, table.get(p.material[i], p.material[j]));
+            let arm = |r: f64| st.lever_arm.velocity_branch(r, delta);
+            push(i, Some(j), d.normalize(), delta, r_star, table.get(p.material[i], p.material[j]), (arm(p.radius[i]), arm(p.radius[j])));
         }
     }
     for c in st.wall_contacts.iter().filter(|c| c.state.touching) {
@@ -226,7 +234,8 @@ fn fastest_mode_squared(sim: &Simulation, iterations: usize) -> (f64, f64) {
             // The normal from the grain to the wall: the wall's inward normal reversed.
             let shearlab::dem::WallShape::HalfSpace { normal } = st.walls[w].shape else { panic!("the packing's walls are planes") };
             let nrm = -normal.normalize();
-            push(g, None, nrm, delta, r_star, table.get(p.material[g], st.walls[w].material));
+            let arm = st.lever_arm.wall_branch(p.radius[g], delta);
+            push(g, None, nrm, delta, r_star, table.get(p.material[g], st.walls[w].material), (arm, 0.0));
         }
     }
     let free_u: Vec<bool> = (0..n).map(|i| p.motion[i].velocity.is_none()).collect();
@@ -237,8 +246,7 @@ fn fastest_mode_squared(sim: &Simulation, iterations: usize) -> (f64, f64) {
         let u = |i: usize| if free_u[i] { y[i] / sm[i] } else { Vector3::zeros() };
         let t = |i: usize| if free_w[i] { y[n + i] / st_[i] } else { Vector3::zeros() };
         let mut f = vec![Vector3::zeros(); 2 * n];
-        for &(i, j, nrm, k_n, k_t, k_phi) in &contacts {
-            let (ri, rj) = (p.radius[i], j.map_or(0.0, |j| p.radius[j]));
+        for &(i, j, nrm, k_n, k_t, k_phi, ri, rj) in &contacts {
             let (uj, tj) = j.map_or((Vector3::zeros(), Vector3::zeros()), |j| (u(j), t(j)));
             let s = u(i) - uj + (t(i) * ri + tj * rj).cross(&nrm);
             let sn = s.dot(&nrm);
@@ -317,6 +325,37 @@ fn the_network_limit_bounds_the_packing_s_fastest_mode() {
 }
 
 #[test]
+fn the_fastest_mode_estimate_lies_just_above_the_packing_s_fastest_mode() {
+    // dense_box again (1 000 grains, z ≈ 6 with the walls): the core's Lanczos estimate of
+    // ω_max² (`AutoModes`' estimate: 32 steps, plus the residual bound) against 3 000 steps of
+    // power iteration on this file's own operator. On the safe side: not below the converged
+    // value (which is itself a lower bound, converged to 1e-4); sharp: within 2 % above it (the
+    // residual bound of 32 steps), where Gershgorin's bound lies 2–4 × above it.
+    let scene = shearlab::io::scene::Scene::load(&std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("scenes/dense_box.ron")).unwrap();
+    let mut sim = scene.build(1).unwrap();
+    for _ in 0..200 {
+        sim.step().unwrap();
+    }
+    use shearlab::dem::modes::{LANCZOS_STEPS, NetworkOperator, Operator};
+    let op = NetworkOperator::new(&sim.state, sim.pair_table(), Operator::Stiffness, |g, w| sim.wall_hit(g, w));
+    let lanczos = op.fastest_mode_squared(LANCZOS_STEPS).expect("contacts touch");
+    let (power, change) = fastest_mode_squared(&sim, 3000);
+    assert!(change.abs() < 1e-4, "power iteration converged: relative change {change:e}");
+    eprintln!("ω_max²: Lanczos {lanczos:.6e}, power iteration {power:.6e} 1/s²: {:.5}", lanczos / power);
+    assert!(lanczos >= power * (1.0 - 1e-4) && lanczos <= 1.02 * power, "Lanczos {lanczos:e} against {power:e}");
+    // The step limits: the bound below the sharp estimate, which lies below the true one.
+    let mut undamped = sim.state.clone();
+    undamped.normal_dashpot = shearlab::dem::state::DashpotScheme::Implicit;
+    let table = sim.pair_table();
+    let bound = shearlab::dem::timestep::network_limit(&undamped, table, |g, w| sim.wall_overlap(g, w)).unwrap();
+    let modes = shearlab::dem::timestep::modes_limit(&undamped, table, |g, w| sim.wall_hit(g, w)).unwrap();
+    let exact = 2.0 / power.sqrt();
+    eprintln!("limits: bound {:.4e} s, modes {:.4e} s ({}), true {exact:.4e} s", bound.dt, modes.dt, modes.mode);
+    assert!(bound.dt < modes.dt && modes.dt <= exact * (1.0 + 1e-4), "{} < {} ≤ {exact}", bound.dt, modes.dt);
+    assert!(modes.mode.contains("Lanczos"), "{}", modes.mode);
+}
+
+#[test]
 fn the_network_limit_of_one_linear_pair_is_the_pair_s_exact_limit() {
     // LIN-1: k = 1e8 N/m, two 1 cm glass grains, frictionless and undamped: Gershgorin is
     // exact for one spring, 2/√(k/m*) = 1.53158e-5 s (DT-1).
@@ -359,6 +398,18 @@ fn each_scheme_stays_bounded_at_its_documented_limit_and_the_guard_stops_it_beyo
             let st = case.state(scheme, LIMIT_GRAINS);
             let at = run_at(&st, documented * e.limit, documented, HORIZON_STEPS).unwrap();
             assert!(at.failure.is_none(), "{what} at its documented limit {documented}: {:?}", at.failure);
+            // The same under the sharp estimate (`AutoModes`): bounded at its documented
+            // fraction, and failing within 10 % above the estimate, except where the damped
+            // oscillator's formula itself is loose (the explicit over-damped pair fails at 1.8 ×
+            // it, as at 1.8 × the bound, which is exact there but for the formula).
+            let documented_modes = case.documented_modes_limit();
+            let at = run_at(&st, documented_modes * e.modes, documented_modes, HORIZON_STEPS).unwrap();
+            assert!(at.failure.is_none(), "{what} at {documented_modes} × its fastest-mode limit: {:?}", at.failure);
+            let over_modes = row.failing_over_modes();
+            assert!(over_modes > documented_modes, "{what}: fails at {over_modes} × its fastest-mode limit");
+            if !(case == LimitCase::OverDampedPair && scheme == LimitScheme::ExplicitDamping) {
+                assert!(over_modes < 1.1, "{what}: the fastest-mode estimate is not sharp: fails at {over_modes} × it");
+            }
             assert!(
                 row.stable_ratio >= documented,
                 "{what}: the bracket's last bounded ratio {} lies below {documented}",
