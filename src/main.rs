@@ -824,6 +824,15 @@ fn run(cli: Cli) -> Result<()> {
                         "         stages [s]: kick-drift {:.3}  neighbours {:.3}  forces+kick {:.3}",
                         st.kick_drift_seconds, st.neighbour_seconds, st.force_seconds
                     );
+                    let per_step = row.wall_seconds / row.steps as f64;
+                    eprintln!(
+                        "         one running-limit estimate: bound {:.2e} s ({:.2} steps), fastest mode {:.2e} s ({:.1} steps; every 500 steps: {:.1} %)",
+                        row.bound_estimate_seconds,
+                        row.bound_estimate_seconds / per_step,
+                        row.modes_estimate_seconds,
+                        row.modes_estimate_seconds / per_step,
+                        100.0 * row.modes_estimate_seconds / per_step / 500.0
+                    );
                     all.push(row);
                 }
             }

@@ -31,6 +31,11 @@ pub struct BenchRow {
     pub matches_one_thread: Option<bool>,
     /// Per-stage timers of the timed steps.
     pub stages: crate::dem::sim::StepStats,
+    /// Wall seconds of one running-limit estimate on the final state: the Gershgorin bound
+    /// (`Auto`, [`Simulation::network_limit`]) and the fastest mode (`AutoModes`,
+    /// [`Simulation::modes_limit`]); a run under `Auto` makes one every 500 steps.
+    pub bound_estimate_seconds: f64,
+    pub modes_estimate_seconds: f64,
 }
 
 fn bench_material() -> Vec<Material> {
@@ -112,6 +117,12 @@ pub fn run_state(initial: &SimState, warm_up: u64, steps: u64, threads: &[usize]
         sim.run_steps(steps)?;
         let wall = start.elapsed().as_secs_f64();
         let contacts = sim.state.contact_count().0 as f64 * 2.0 / n as f64;
+        let start = Instant::now();
+        std::hint::black_box(sim.network_limit());
+        let bound_estimate_seconds = start.elapsed().as_secs_f64();
+        let start = Instant::now();
+        std::hint::black_box(sim.modes_limit());
+        let modes_estimate_seconds = start.elapsed().as_secs_f64();
         let matches = match &reference {
             None => {
                 reference = Some(sim.state.clone());
@@ -128,6 +139,8 @@ pub fn run_state(initial: &SimState, warm_up: u64, steps: u64, threads: &[usize]
             contacts_per_particle: contacts,
             neighbour_rebuilds: sim.stats().rebuilds - rebuilds,
             matches_one_thread: matches,
+            bound_estimate_seconds,
+            modes_estimate_seconds,
             stages: {
                 let s = sim.stats();
                 crate::dem::sim::StepStats {

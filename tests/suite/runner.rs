@@ -624,18 +624,19 @@ fn an_automatic_step_on_the_fastest_mode_steps_further_and_the_same_on_two_threa
 
 #[test]
 fn an_automatic_step_follows_a_bond_stage_at_once_not_at_the_next_row() {
-    // The reduced bonded cylinder under Auto(0.9): its Bond stage joins every pair of
+    // The reduced bonded cylinder under its automatic step (AutoModes(0.8) as shipped; measured
+    // first under Auto(0.9)): its Bond stage joins every pair of
     // neighbours (~4 000 bonds) in one step, ~170 steps in, and the running critical step falls
     // 3.2× there (a grain with 31 bonds). Measured before the fix: the step kept its unbonded
     // value until the next output row and the guard stopped the run 0 rows later at 3.2× the
     // limit. One row in the middle of 800 initial steps, none near the stage: the step must
     // follow at the stage itself. Δt over the running limit at every row (the summary's worst)
-    // stays below 1: at most 0.9 × the limit when set, times the limit's fall until the next
-    // row (a few per cent in 400 steps of 0.06 % strain; 1 leaves a 10 % margin).
+    // stays below 1: at most the safety (≤ 0.9) × the limit when set, times the limit's fall
+    // until the next row (a few per cent in 400 steps of 0.06 % strain; 1 leaves a 10 % margin).
     let path = root().join("scenes/uniaxial_compression_small.ron");
-    let text = std::fs::read_to_string(&path).unwrap();
-    assert!(text.contains("time_step: Auto(0.9)"), "the shipped bonded cylinder runs at Auto(0.9)");
-    let scene = Scene::parse(&path, text).unwrap();
+    let scene = Scene::load(&path).unwrap();
+    let safety = scene.file.time_step.auto_safety().expect("the shipped bonded cylinder's step is automatic");
+    assert!(safety <= 0.9, "safety {safety}");
     let out = out_dir("auto-step-bonds");
     let mut app = headless_app(&scene, &out, 1, false).unwrap_or_else(|e| panic!("{e}"));
     let dt0 = app.world().resource::<DemSimulation>().0.state.dt;
@@ -658,27 +659,33 @@ fn an_automatic_step_follows_a_bond_stage_at_once_not_at_the_next_row() {
 #[test]
 fn an_automatic_step_stays_below_the_limit_while_a_confined_packing_densifies_between_rows() {
     // rolling_cs0_small for its first 3 ms: the relaxed packing densifies under the
-    // frictionless confinement and its running critical step falls 20 % within one 1 ms row
-    // (11 000 steps). Set at rows only, Auto(0.9)'s step reached 1.13 × the limit by the next
-    // row (measured); raised at the frictionless stage's start, 1.69 ×. Checked every
-    // AUTO_STEP_CHECK_STEPS steps and never raised between rows, Δt over the limit at every row
-    // stays within 1 % of 0.9 (the limit moves well under 1 % in 500 steps).
+    // frictionless confinement and its running critical step falls within one 1 ms row
+    // (11 000 steps): the Gershgorin bound (Auto) by 20 %, the fastest mode (AutoModes, as
+    // shipped) by 9 % (the bound counts the new contacts at every grain they touch). Set at rows
+    // only, Auto(0.9)'s step reached 1.13 × the limit by the next row (measured); raised at the
+    // frictionless stage's start, 1.69 ×. Checked every AUTO_STEP_CHECK_STEPS steps and never
+    // raised between rows, Δt over the limit at every row stays within 1 % of the safety factor
+    // (the limit moves well under 1 % in 500 steps), under either estimate.
     let path = root().join("scenes/rolling_cs0_small.ron");
     let text = std::fs::read_to_string(&path).unwrap();
     assert!(
-        text.contains("time_step: Auto(0.9)") && text.contains("    duration: 120,"),
+        text.contains("    duration: 120,") && text.contains("time_step: AutoModes(0.8)"),
         "rolling_cs0_small.ron changed: update the edit here"
     );
-    let scene = Scene::parse(&path, text.replace("    duration: 120,", "    duration: 3,")).unwrap();
-    let out = out_dir("auto-step-densifying");
-    let s = run_scene(&scene, &out, 1, false).unwrap_or_else(|e| panic!("{e}"));
-    assert_eq!(s.status, "completed", "{:?}", s.error);
-    let (worst, at) = s.largest_dt_ratio.expect("rows were written");
-    assert!(worst <= 0.9 * 1.01, "Δt reached {worst:.3} × the running critical step at step {at}");
-    // The limit did fall between rows (else the test shows nothing).
-    let rows = timeseries_columns(&out, &["critical_dt"]);
-    let (first, least) = (rows[1][0], rows.iter().skip(1).map(|r| r[0]).fold(f64::INFINITY, f64::min));
-    assert!(least < 0.85 * first, "the limit fell only from {first:e} to {least:e} s");
+    for (step, fall) in [("time_step: Auto(0.9)", 0.85), ("time_step: AutoModes(0.8)", 0.95)] {
+        let edited = text.replace("    duration: 120,", "    duration: 3,").replace("time_step: AutoModes(0.8)", step);
+        let scene = Scene::parse(&path, edited).unwrap();
+        let safety = scene.file.time_step.auto_safety().unwrap();
+        let out = out_dir(&format!("auto-step-densifying-{}", safety));
+        let s = run_scene(&scene, &out, 1, false).unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(s.status, "completed", "{step}: {:?}", s.error);
+        let (worst, at) = s.largest_dt_ratio.expect("rows were written");
+        assert!(worst <= safety * 1.01, "{step}: Δt reached {worst:.3} × the running critical step at step {at}");
+        // The limit did fall between rows (else the test shows nothing).
+        let rows = timeseries_columns(&out, &["critical_dt"]);
+        let (first, least) = (rows[1][0], rows.iter().skip(1).map(|r| r[0]).fold(f64::INFINITY, f64::min));
+        assert!(least < fall * first, "{step}: the limit fell only from {first:e} to {least:e} s");
+    }
 }
 
 #[test]
