@@ -243,6 +243,17 @@ fn read(dir: &Path, name: &str) -> Vec<u8> {
     std::fs::read(dir.join(name)).unwrap_or_else(|e| panic!("{}: {e}", dir.join(name).display()))
 }
 
+/// `scene` run to its end on `threads` into the output folder `tag`, the pool's threshold
+/// lowered to 0 so that two threads step in parallel even below PARALLEL_MIN_PARTICLES.
+fn run_with_pool(scene: &Scene, tag: &str, threads: usize) -> (PathBuf, RunSummary) {
+    let out = out_dir(tag);
+    let mut app = headless_app(scene, &out, threads, false).unwrap();
+    app.world_mut().resource_mut::<DemSimulation>().0.set_parallel_threshold(0);
+    let s = run_to_end(app, &out).unwrap();
+    assert_eq!(s.status, "completed", "{tag}: {:?}", s.error);
+    (out, s)
+}
+
 #[test]
 fn same_scene_twice_gives_identical_files_on_any_thread_count() {
     // The tangential demonstration (history, sliding) and the dense box (1000 grains, walls,
@@ -254,14 +265,7 @@ fn same_scene_twice_gives_identical_files_on_any_thread_count() {
         let scene = Scene::load(&root().join("scenes").join(file)).unwrap();
         let runs: Vec<(PathBuf, RunSummary)> = [(1, "a"), (1, "b"), (2, "c")]
             .iter()
-            .map(|(threads, tag)| {
-                let out = out_dir(&format!("det-{name}-{tag}"));
-                let mut app = headless_app(&scene, &out, *threads, false).unwrap();
-                app.world_mut().resource_mut::<DemSimulation>().0.set_parallel_threshold(0);
-                let s = run_to_end(app, &out).unwrap();
-                assert_eq!(s.status, "completed", "{name}/{tag}: {:?}", s.error);
-                (out, s)
-            })
+            .map(|&(threads, tag)| run_with_pool(&scene, &format!("det-{name}-{tag}"), threads))
             .collect();
         let pool = |s: &RunSummary| s.systems.iter().find(|c| c.system == "thread pool").expect("a thread-pool entry").clone();
         assert!(!pool(&runs[0].1).on, "{name}: one thread uses no pool: {:?}", pool(&runs[0].1));
@@ -592,17 +596,8 @@ fn an_automatic_step_on_the_fastest_mode_steps_further_and_the_same_on_two_threa
     let text = std::fs::read_to_string(&path).unwrap().replace("time_step: FractionOfCritical(0.1)", "time_step: AutoModes(0.5)");
     assert!(text.contains("AutoModes(0.5)"));
     let scene = Scene::parse(&path, text).unwrap();
-    let runs: Vec<(PathBuf, RunSummary)> = [(1, "a"), (2, "b")]
-        .iter()
-        .map(|(threads, tag)| {
-            let out = out_dir(&format!("auto-modes-{tag}"));
-            let mut app = headless_app(&scene, &out, *threads, false).unwrap();
-            app.world_mut().resource_mut::<DemSimulation>().0.set_parallel_threshold(0);
-            let s = run_to_end(app, &out).unwrap();
-            assert_eq!(s.status, "completed", "{tag}: {:?}", s.error);
-            (out, s)
-        })
-        .collect();
+    let runs: Vec<(PathBuf, RunSummary)> =
+        [(1, "a"), (2, "b")].iter().map(|&(threads, tag)| run_with_pool(&scene, &format!("auto-modes-{tag}"), threads)).collect();
     let (out, s) = &runs[0];
     assert!(read(out, "timeseries.csv") == read(&runs[1].0, "timeseries.csv"), "one thread and two threads differ");
     assert!(s.running_critical_mode.as_deref().is_some_and(|m| m.contains("Lanczos")), "{:?}", s.running_critical_mode);

@@ -288,6 +288,16 @@ fn fastest_mode_squared(sim: &Simulation, iterations: usize) -> (f64, f64) {
     (lambda, (lambda - previous) / lambda)
 }
 
+/// `scenes/dense_box.ron` (1 000 grains pre-stressed in a walled box) after `steps` steps.
+fn dense_box_stepped(steps: usize) -> Simulation {
+    let scene = shearlab::io::scene::Scene::load(&std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("scenes/dense_box.ron")).unwrap();
+    let mut sim = scene.build(1).unwrap();
+    for _ in 0..steps {
+        sim.step().unwrap();
+    }
+    sim
+}
+
 #[test]
 fn the_network_limit_bounds_the_packing_s_fastest_mode() {
     // dense_box: 1 000 grains pre-stressed in a walled box, Hertz–Mindlin with Tsuji damping.
@@ -299,11 +309,7 @@ fn the_network_limit_bounds_the_packing_s_fastest_mode() {
     // rotation coupling: (1.58 + 1 + 1.58)/1) and z contacts spread over directions give a
     // diagonal block of at least 1/3 of the sum of their norms, so ω_bound² ≤ 3 · 5.16 · ω_max²
     // and the estimate is at least 2/√15.5 ≈ 0.25 of the true limit.
-    let scene = shearlab::io::scene::Scene::load(&std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("scenes/dense_box.ron")).unwrap();
-    let mut sim = scene.build(1).unwrap();
-    for _ in 0..200 {
-        sim.step().unwrap();
-    }
+    let sim = dense_box_stepped(200);
     let (touching, walls) = sim.state.contact_count();
     assert!(touching > 2000 && walls > 50, "a dense network: {touching} pairs, {walls} wall contacts");
     // Undamped, as the eigenvalue problem: the dashpot term is checked separately below.
@@ -331,11 +337,7 @@ fn the_fastest_mode_estimate_lies_just_above_the_packing_s_fastest_mode() {
     // power iteration on this file's own operator. On the safe side: not below the converged
     // value (which is itself a lower bound, converged to 1e-4); sharp: within 2 % above it (the
     // residual bound of 32 steps), where Gershgorin's bound lies 2–4 × above it.
-    let scene = shearlab::io::scene::Scene::load(&std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("scenes/dense_box.ron")).unwrap();
-    let mut sim = scene.build(1).unwrap();
-    for _ in 0..200 {
-        sim.step().unwrap();
-    }
+    let sim = dense_box_stepped(200);
     use shearlab::dem::modes::{LANCZOS_STEPS, NetworkOperator, Operator};
     let op = NetworkOperator::new(&sim.state, sim.pair_table(), Operator::Stiffness, |g, w| sim.wall_hit(g, w));
     let lanczos = op.fastest_mode_squared(LANCZOS_STEPS).expect("contacts touch");
