@@ -12,6 +12,10 @@
 //!   a damped spring is unstable earlier than an undamped one (ζ ≈ 4 for the thesis's smallest
 //!   grains makes it ~8× smaller). Under [`DashpotScheme::Implicit`] the normal dashpots are
 //!   solved after the kick and leave the normal spring's limit at its undamped 2/ω.
+//!
+//! The running estimates read the network as it is: [`network_limit`], a block-Gershgorin
+//! bound (`time_step: Auto`), and [`modes_limit`], its fastest mode by Lanczos
+//! ([`super::modes`], `time_step: AutoModes`).
 
 use serde::{Deserialize, Serialize};
 
