@@ -195,6 +195,12 @@ pub fn load(prepared: &Prepared, protocol: &Protocol, threads: usize, boundary_d
     scale_masses(&mut state, s);
     let root = s.sqrt();
     state.dt *= protocol.step_factor * root;
+    // A step beyond the scene's is a stability study: it may pass the set-up estimate (step × 2
+    // of AutoModes(0.8) is 1.6 × the fastest mode's limit), and the guard, not the set-up
+    // check, then says where it fails (the suite's `failed` column).
+    if protocol.step_factor > 1.0 {
+        state.allow_above_critical = true;
+    }
     let mut sim = Simulation::resume(state, prepared.checkpoint.clone(), threads).map_err(|e| format!("{}: {e}", protocol.label))?;
     let mut exp = prepared.experiment.clone();
     // The clock scales with the masses' √s too, so the loading's elapsed time, hence its

@@ -118,12 +118,17 @@ fn mass_scaling_is_the_strain_rate_in_disguise_and_the_scene_protocol_loads_as_t
     // scaling keeps the step of the start of loading (× √s for the masses).
     let auto = scene.file.time_step.auto_safety();
     assert!(auto.is_some(), "the shipped scene's step is automatic");
-    let protocols = [Protocol::scene(auto), p("mass x4", 1.0, 1.0, 4.0), p("rate x2", 1.0, 2.0, 1.0)];
-    let suite = biaxial_suite(&scene, &protocols, |_| {}).unwrap();
-    let [own, mass, rate] = &suite.results[..] else { panic!("three results") };
-    for r in &suite.results {
+    // Step × 2 of the scene's automatic step (1.6 × the fastest mode's limit) is a stability
+    // study: it passes the set-up check and comes back as a row, failed or not, instead of
+    // aborting the suite (it did, refused by the set-up check at the resume).
+    let doubled = Protocol { auto_safety: auto.map(|s| 2.0 * s), ..p("step x2", 2.0, 1.0, 1.0) };
+    let protocols = [Protocol::scene(auto), p("mass x4", 1.0, 1.0, 4.0), p("rate x2", 1.0, 2.0, 1.0), doubled];
+    let suite = biaxial_suite(&scene, &protocols, |_| {}).unwrap_or_else(|e| panic!("{e}"));
+    let [own, mass, rate, beyond] = &suite.results[..] else { panic!("four results") };
+    for r in [own, mass, rate] {
         assert!(r.failed.is_none() && r.peak_strain > 0.0, "{}: {:?}", r.protocol.label, r.failed);
     }
+    assert!(beyond.failed.is_some() || beyond.largest_dt_ratio > 1.0, "step x2: {:?}, {}", beyond.failed, beyond.largest_dt_ratio);
     // Restitution damping (c = 2ζ√(m*k)), no background damping in the loading, no gravity:
     // masses × 4 with the clock × 2 leave the equations of motion unchanged, so mass × 4 at the
     // scene's rate is rate × 2, position for position at every strain. The scaled products are
