@@ -202,6 +202,12 @@ pub fn load(prepared: &Prepared, protocol: &Protocol, threads: usize, boundary_d
         state.allow_above_critical = true;
     }
     let mut sim = Simulation::resume(state, prepared.checkpoint.clone(), threads).map_err(|e| format!("{}: {e}", protocol.label))?;
+    // A protocol on another estimate than the scene's starts from its own step: the prepared
+    // step of AutoModes(0.8) is 1.23 × the bound that `auto 0.9` follows, and would stay
+    // until the first check 500 steps in.
+    if protocol.estimate.is_some_and(|e| e != prepared.state.step_estimate) {
+        sim.follow_running_step(protocol.auto_safety);
+    }
     let mut exp = prepared.experiment.clone();
     // The clock scales with the masses' √s too, so the loading's elapsed time, hence its
     // ramp, is that of the unscaled run times √s exactly.
