@@ -230,6 +230,14 @@ pub struct PairParams {
     pub rolling_damping: bool,
 }
 
+impl PairParams {
+    /// The rolling spring K_ϕ = k R²/4 with R = c_s r_ij (4.20)–(4.21), N·m/rad, of a contact
+    /// of common radius `r_ij` (m); 0 without rolling resistance.
+    pub fn rolling_spring(&self, r_ij: f64) -> f64 {
+        if self.rolling_shape > 0.0 { self.rolling_stiffness * (self.rolling_shape * r_ij).powi(2) / 4.0 } else { 0.0 }
+    }
+}
+
 /// Tangential stiffness, resolved.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub enum PairTangential {

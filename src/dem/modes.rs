@@ -34,6 +34,7 @@ use nalgebra::{DMatrix, Vector3};
 use super::bonds::{damping_coefficients, section};
 use super::laws::normal::{normal_force, tangent_stiffness};
 use super::material::{PairParams, PairTable};
+use super::particles::pair_effective_mass;
 use super::state::{DashpotScheme, SimState};
 
 /// Lanczos steps per estimate. On `dense_box` (1 000 grains, z ≈ 6) the estimate with its
@@ -130,20 +131,17 @@ impl NetworkOperator {
     ) -> Self {
         let p = &state.particles;
         let stiffness = what == Operator::Stiffness;
-        let free_u = |i: usize| p.motion[i].velocity.is_none();
         let explicit = state.normal_dashpot == DashpotScheme::Explicit;
         // A contact's three coefficients: springs k_n, k_t, K_ϕ, or dashpots D_n, D_t, 0.
         let coefficients = |pp: &PairParams, delta: f64, r_star: f64, m_star: f64| {
             if stiffness {
-                let k_phi =
-                    if pp.rolling_shape > 0.0 { pp.rolling_stiffness * (pp.rolling_shape * 2.0 * r_star).powi(2) / 4.0 } else { 0.0 };
-                (tangent_stiffness(&pp.normal, delta, r_star), pp.tangential.stiffness(r_star, delta), k_phi)
+                (tangent_stiffness(&pp.normal, delta, r_star), pp.tangential.stiffness(r_star, delta), pp.rolling_spring(2.0 * r_star))
             } else {
                 let d_n = if explicit { normal_force(&pp.normal, delta, 0.0, r_star, m_star).damping } else { 0.0 };
                 (d_n, pp.tangential_damping, 0.0)
             }
         };
-        let n = p.len();
+        let count = p.len();
         let image = state.periodic.image();
         let mut contacts = Vec::new();
         for c in state.pairs.iter().filter(|c| c.state.touching) {
@@ -157,17 +155,14 @@ impl NetworkOperator {
             }
             let r_star = ri * rj / (ri + rj);
             let pp = table.get(p.material[i], p.material[j]);
-            // The dashpot's m*: a prescribed partner is infinitely heavy (MODEL.md §3).
-            let m_star = match (free_u(i), free_u(j)) {
-                (true, true) => p.mass[i] * p.mass[j] / (p.mass[i] + p.mass[j]),
-                (true, false) => p.mass[i],
-                (false, _) => p.mass[j],
-            };
+            let n = d / dist;
+            // The dashpot's m*, as the contact law takes it (MODEL.md §3).
+            let m_star = pair_effective_mass(&p.motion[i], p.mass[i], &p.motion[j], p.mass[j], &n);
             let (k_n, k_t, k_phi) = coefficients(pp, delta, r_star, m_star);
             contacts.push(ContactTerm {
                 i,
                 j: Some(j),
-                n: d / dist,
+                n,
                 k_n,
                 k_t,
                 k_phi,
@@ -232,9 +227,10 @@ impl NetworkOperator {
                 }
             }
         }
-        let inv_sqrt_m = (0..n).map(|i| if p.motion[i].velocity.is_none() { 1.0 / p.mass[i].sqrt() } else { 0.0 }).collect();
-        let inv_sqrt_theta = (0..n).map(|i| if p.motion[i].angular_velocity.is_none() { 1.0 / p.inertia[i].sqrt() } else { 0.0 }).collect();
-        Self { n, contacts, bonds, dampers, springs, inv_sqrt_m, inv_sqrt_theta }
+        let inv_sqrt_m = (0..count).map(|i| if p.motion[i].velocity.is_none() { 1.0 / p.mass[i].sqrt() } else { 0.0 }).collect();
+        let inv_sqrt_theta =
+            (0..count).map(|i| if p.motion[i].angular_velocity.is_none() { 1.0 / p.inertia[i].sqrt() } else { 0.0 }).collect();
+        Self { n: count, contacts, bonds, dampers, springs, inv_sqrt_m, inv_sqrt_theta }
     }
 
     /// Degrees of freedom: 3 translations then 3 rotations per grain, as `[u_0 … u_{n-1} | θ_0 … θ_{n-1}]`.
@@ -315,9 +311,10 @@ impl NetworkOperator {
         }
     }
 
-    /// The largest eigenvalue ω_max² (1/s²) of the operator by `steps` Lanczos steps: the
-    /// largest Ritz value plus its residual bound. `None` when nothing is stiff.
-    pub fn fastest_mode_squared(&self, steps: usize) -> Option<f64> {
+    /// The largest eigenvalue of the operator by `steps` Lanczos steps (ω_max², 1/s², of the
+    /// stiffness; the fastest decay rate, 1/s, of the dampers): the largest Ritz value plus its
+    /// residual bound. `None` when nothing is stiff.
+    pub fn largest_eigenvalue(&self, steps: usize) -> Option<f64> {
         let dim = self.len();
         if dim == 0 {
             return None;
@@ -430,7 +427,7 @@ mod tests {
             let params = st.bonds.params.unwrap();
             let exact = highest_mode(&b.reference, &params.material, (p.mass[0], p.mass[1]), (p.inertia[0], p.inertia[1])).powi(2);
             let op = NetworkOperator::new(&st, &table, Operator::Stiffness, no_wall);
-            let lambda = op.fastest_mode_squared(LANCZOS_STEPS).unwrap();
+            let lambda = op.largest_eigenvalue(LANCZOS_STEPS).unwrap();
             assert!((lambda / exact - 1.0).abs() < 1e-9, "axis {axis:?}: Lanczos {lambda:e}, element {exact:e}");
         }
     }
@@ -446,7 +443,7 @@ mod tests {
         let b = &st.bonds.bonds[0];
         let params = st.bonds.params.unwrap();
         let held = highest_mode(&b.reference, &params.material, (f64::INFINITY, p.mass[1]), (f64::INFINITY, p.inertia[1])).powi(2);
-        let lambda = NetworkOperator::new(&st, &table, Operator::Stiffness, no_wall).fastest_mode_squared(LANCZOS_STEPS).unwrap();
+        let lambda = NetworkOperator::new(&st, &table, Operator::Stiffness, no_wall).largest_eigenvalue(LANCZOS_STEPS).unwrap();
         assert!((lambda / held - 1.0).abs() < 1e-9, "Lanczos {lambda:e}, held element {held:e}");
     }
 
@@ -469,7 +466,7 @@ mod tests {
             let largest = 2.0 * c.fastest_rate(b.reference.length, mass, inertia);
             let (inv_m, inv_i, l) = (1.0 / mass.0 + 1.0 / mass.1, 1.0 / inertia.0 + 1.0 / inertia.1, b.reference.length);
             let sum = 2.0 * (c.axial * inv_m + c.transverse * (inv_m + 0.25 * l * l * inv_i) + c.rotation * inv_i);
-            let rate = NetworkOperator::new(&st, &table, Operator::Damping, no_wall).fastest_mode_squared(LANCZOS_STEPS).unwrap();
+            let rate = NetworkOperator::new(&st, &table, Operator::Damping, no_wall).largest_eigenvalue(LANCZOS_STEPS).unwrap();
             if ratio == 1.0 {
                 assert!((rate / largest - 1.0).abs() < 1e-9, "equal grains: Lanczos {rate:e}, dampers {largest:e}");
             } else {

@@ -76,6 +76,25 @@ impl Motion {
     }
 }
 
+/// m* of a grain pair along the normal `n` (kg), grain masses `mi`, `mj`: m_i m_j/(m_i + m_j),
+/// with a grain of prescribed velocity infinitely heavy (it does not yield to the contact), as
+/// the implicit dashpot stage treats it. A grain prescribed along one axis only ([`Along`])
+/// yields across it: m* = 1/(Σ (1 − (a·n)²)/m) ([`Motion::inverse_mass_along`]). Two prescribed
+/// grains (inside a driven layer) keep the finite m*, so their damping stays finite; neither
+/// moves in response to it.
+#[inline(always)]
+pub fn pair_effective_mass(a: &Motion, mi: f64, b: &Motion, mj: f64, n: &Vector3<f64>) -> f64 {
+    if a.along.is_none() && b.along.is_none() {
+        return match (a.velocity.is_some(), b.velocity.is_some()) {
+            (true, false) => mj,
+            (false, true) => mi,
+            _ => mi * mj / (mi + mj),
+        };
+    }
+    let inv = a.inverse_mass_along(mi, n) + b.inverse_mass_along(mj, n);
+    if inv > 0.0 { 1.0 / inv } else { mi * mj / (mi + mj) }
+}
+
 /// The grains: rigid spheres. Every vector has one entry per particle.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct Particles {

@@ -36,7 +36,7 @@ use super::bonds::{BondLoad, BrokenBond, evaluate_bond};
 use super::contact::{ContactKinematics, ContactState, PairContact, WallContact, evaluate};
 use super::material::{Material, MaterialError, PairTable};
 use super::neighbor::CellGrid;
-use super::particles::{Motion, Particles};
+use super::particles::{Motion, Particles, pair_effective_mass};
 use super::periodic::Image;
 use super::state::{DashpotScheme, EnergyLedger, LeverArm, SimState, StepEstimate, WallRadius};
 use super::timestep::{CriticalStep, StepLimit, critical_time_step, critical_time_step_under};
@@ -541,7 +541,7 @@ fn eval_pair(view: View, table: &PairTable, c: &mut PairContact, dt: f64) -> Opt
         n,
         delta,
         r_star: ri * rj / sum,
-        m_star: effective_mass(view, i, j, &n),
+        m_star: pair_effective_mass(&view.motion[i], view.m[i], &view.motion[j], view.m[j], &n),
         // (4.6) in kinematically exact form: v_c = v_i − v_j + (b_i ω_i + b_j ω_j) × n.
         v_c: view.v[i] - view.v[j] + (view.w[i] * ui + view.w[j] * uj).cross(&n),
         v_c_end: view.v_end[i] - view.v_end[j] + (view.w_end[i] * ui + view.w_end[j] * uj).cross(&n),
@@ -554,27 +554,6 @@ fn eval_pair(view: View, table: &PairTable, c: &mut PairContact, dt: f64) -> Opt
     let out = PairOut { force_i: resp.force, torque_i: arm * bi + resp.moment, torque_j: arm * bj - resp.moment, friction: resp.friction };
     let deepest = Deepest { fraction: delta / ri.min(rj), overlap: delta, grain: c.i, partner: c.j, wall: false };
     Some((out, ContactSums { elastic: resp.energy, friction: resp.friction, damping: resp.damping, deepest }))
-}
-
-/// m* of a grain pair along the normal `n`: m_i m_j/(m_i + m_j), with a grain of prescribed
-/// velocity infinitely heavy (it does not yield to the contact), as the implicit dashpot stage
-/// treats it. A grain prescribed along one axis only ([`crate::dem::Along`]) yields across it:
-/// m* = 1/(Σ (1 − (a·n)²)/m) ([`Motion::inverse_mass_along`]). Two prescribed grains (inside a
-/// driven layer) keep the finite m*, so their damping stays finite; neither moves in response
-/// to it.
-#[inline(always)]
-fn effective_mass(view: View, i: usize, j: usize, n: &Vector3<f64>) -> f64 {
-    let (mi, mj) = (view.m[i], view.m[j]);
-    let (a, b) = (&view.motion[i], &view.motion[j]);
-    if a.along.is_none() && b.along.is_none() {
-        return match (a.velocity.is_some(), b.velocity.is_some()) {
-            (true, false) => mj,
-            (false, true) => mi,
-            _ => mi * mj / (mi + mj),
-        };
-    }
-    let inv = a.inverse_mass_along(mi, n) + b.inverse_mass_along(mj, n);
-    if inv > 0.0 { 1.0 / inv } else { mi * mj / (mi + mj) }
 }
 
 /// One grain–wall contact: the wall is a partner of infinite mass, m* = m_i, and by default of

@@ -158,7 +158,7 @@ pub fn critical_time_step_under(state: &SimState, table: &PairTable, scheme: Das
             }
             if pp.rolling_shape > 0.0 {
                 let r_ij = if wall { 2.0 * r } else { r };
-                let k_phi = pp.rolling_stiffness * (pp.rolling_shape * r_ij).powi(2) / 4.0;
+                let k_phi = pp.rolling_spring(r_ij);
                 let w2 = if wall { k_phi / p.inertia[i] } else { 2.0 * k_phi / p.inertia[i] };
                 out.springs.push(StepLimit { dt: 2.0 / w2.sqrt(), mode: format!("rolling spring {what} ({})", mat.name) });
             }
@@ -226,45 +226,6 @@ pub fn critical_time_step_under(state: &SimState, table: &PairTable, scheme: Das
 /// `wall_overlap(grain, wall)` is the overlap δ of a wall contact, m (the step's own query).
 /// Returns `None` when nothing touches and nothing is bonded or held by a membrane spring.
 pub fn network_limit(state: &SimState, table: &PairTable, wall_overlap: impl Fn(usize, usize) -> f64) -> Option<StepLimit> {
-    let rows = network_rows(state, table, wall_overlap);
-    let p = &state.particles;
-    let (free_u, free_w) = (|i: usize| p.motion[i].velocity.is_none(), |i: usize| p.motion[i].angular_velocity.is_none());
-    let mut best: Option<(f64, usize, &str)> = None;
-    for i in 0..p.len() {
-        for (free, k, c, what) in [(free_u(i), rows.k_u[i], rows.c_u[i], "translation"), (free_w(i), rows.k_w[i], rows.c_w[i], "rotation")]
-        {
-            if free && k > 0.0 {
-                let dt = damped_rate_limit(k, c);
-                if best.is_none_or(|(b, _, _)| dt < b) {
-                    best = Some((dt, i, what));
-                }
-            }
-        }
-    }
-    best.map(|(dt, i, what)| {
-        let springs = if rows.bonded[i] > 0 { format!(", {} bonds or membrane springs", rows.bonded[i]) } else { String::new() };
-        StepLimit { dt, mode: format!("contact network at grain {i} ({what}, {} contacts{springs})", rows.z[i]) }
-    })
-}
-
-/// 2/(√(k + c²/4) + c/2): the limit of an oscillator of squared frequency `k` (1/s²) and
-/// damping rate `c` (1/s), the damped limit (2/ω)(√(1+ζ²) − ζ) at ζ = c/(2ω).
-fn damped_rate_limit(k: f64, c: f64) -> f64 {
-    2.0 / ((k + 0.25 * c * c).sqrt() + 0.5 * c)
-}
-
-/// Per grain, the row sums of [`network_limit`]'s bound: stiffness (1/s²) and damping rate
-/// (1/s) of the translation and the rotation, the touching contacts and the bonds and springs.
-struct NetworkRows {
-    k_u: Vec<f64>,
-    k_w: Vec<f64>,
-    c_u: Vec<f64>,
-    c_w: Vec<f64>,
-    z: Vec<u32>,
-    bonded: Vec<u32>,
-}
-
-fn network_rows(state: &SimState, table: &PairTable, wall_overlap: impl Fn(usize, usize) -> f64) -> NetworkRows {
     let p = &state.particles;
     let n = p.len();
     // Row sums: stiffness and damping, translation and rotation (per unit mass or inertia).
@@ -287,7 +248,7 @@ fn network_rows(state: &SimState, table: &PairTable, wall_overlap: impl Fn(usize
         let k_n = tangent_stiffness(&pp.normal, delta, r_star);
         let d_n = if implicit { 0.0 } else { crate::dem::laws::normal_force(&pp.normal, delta, 0.0, r_star, m_star).damping };
         let k_t = pp.tangential.stiffness(r_star, delta);
-        let k_phi = if pp.rolling_shape > 0.0 { pp.rolling_stiffness * (pp.rolling_shape * r_ij).powi(2) / 4.0 } else { 0.0 };
+        let k_phi = pp.rolling_spring(r_ij);
         let d_t = pp.tangential_damping;
         let u_t = 1.0 / mi + ri / (mi * ti).sqrt() + inv(mi, mj) + rj * inv(mi, tj);
         let w_t = ri * ri / ti + ri / (ti * mi).sqrt() + ri * inv(ti, mj) + ri * rj * inv(ti, tj);
@@ -371,7 +332,27 @@ fn network_rows(state: &SimState, table: &PairTable, wall_overlap: impl Fn(usize
             bonded[b] += 1;
         }
     }
-    NetworkRows { k_u, k_w, c_u, c_w, z, bonded }
+    let mut best: Option<(f64, usize, &str)> = None;
+    for i in 0..n {
+        for (free, k, c, what) in [(free_u(i), k_u[i], c_u[i], "translation"), (free_w(i), k_w[i], c_w[i], "rotation")] {
+            if free && k > 0.0 {
+                let dt = damped_rate_limit(k, c);
+                if best.is_none_or(|(b, _, _)| dt < b) {
+                    best = Some((dt, i, what));
+                }
+            }
+        }
+    }
+    best.map(|(dt, i, what)| {
+        let springs = if bonded[i] > 0 { format!(", {} bonds or membrane springs", bonded[i]) } else { String::new() };
+        StepLimit { dt, mode: format!("contact network at grain {i} ({what}, {} contacts{springs})", z[i]) }
+    })
+}
+
+/// 2/(√(k + c²/4) + c/2): the limit of an oscillator of squared frequency `k` (1/s²) and
+/// damping rate `c` (1/s), the damped limit (2/ω)(√(1+ζ²) − ζ) at ζ = c/(2ω).
+fn damped_rate_limit(k: f64, c: f64) -> f64 {
+    2.0 / ((k + 0.25 * c * c).sqrt() + 0.5 * c)
 }
 
 /// The stability limit from the network's fastest mode itself (`time_step: AutoModes`):
@@ -390,8 +371,8 @@ pub fn modes_limit(
     wall_hit: impl Fn(usize, usize) -> Option<(f64, nalgebra::Vector3<f64>)>,
 ) -> Option<StepLimit> {
     use super::modes::{LANCZOS_STEPS, NetworkOperator, Operator};
-    let lambda = NetworkOperator::new(state, table, Operator::Stiffness, &wall_hit).fastest_mode_squared(LANCZOS_STEPS)?;
-    let c = NetworkOperator::new(state, table, Operator::Damping, &wall_hit).fastest_mode_squared(LANCZOS_STEPS).unwrap_or(0.0);
+    let lambda = NetworkOperator::new(state, table, Operator::Stiffness, &wall_hit).largest_eigenvalue(LANCZOS_STEPS)?;
+    let c = NetworkOperator::new(state, table, Operator::Damping, &wall_hit).largest_eigenvalue(LANCZOS_STEPS).unwrap_or(0.0);
     let dt = damped_rate_limit(lambda, c);
     let damping = if c > 0.0 { format!(", fastest damping rate {c:.3e} 1/s") } else { String::new() };
     Some(StepLimit { dt, mode: format!("fastest network mode (Lanczos: ω_max = {:.4e} rad/s{damping})", lambda.sqrt()) })

@@ -340,7 +340,7 @@ fn the_fastest_mode_estimate_lies_just_above_the_packing_s_fastest_mode() {
     let sim = dense_box_stepped(200);
     use shearlab::dem::modes::{LANCZOS_STEPS, NetworkOperator, Operator};
     let op = NetworkOperator::new(&sim.state, sim.pair_table(), Operator::Stiffness, |g, w| sim.wall_hit(g, w));
-    let lanczos = op.fastest_mode_squared(LANCZOS_STEPS).expect("contacts touch");
+    let lanczos = op.largest_eigenvalue(LANCZOS_STEPS).expect("contacts touch");
     let (power, change) = fastest_mode_squared(&sim, 3000);
     assert!(change.abs() < 1e-4, "power iteration converged: relative change {change:e}");
     eprintln!("ω_max²: Lanczos {lanczos:.6e}, power iteration {power:.6e} 1/s²: {:.5}", lanczos / power);
