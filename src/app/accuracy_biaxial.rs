@@ -217,18 +217,20 @@ pub fn write_biaxial_suite(out: &Path, suite: &BiaxialSuite) -> std::io::Result<
             dashed,
         })
     };
-    let fixed = |p: &Protocol| p.label != "auto 0.9";
+    // The automatic-step protocols (their own estimate: `auto 0.9`, `modes 0.8`) are a knob of
+    // their own, not points of the step, rate and mass series through the scene.
+    let fixed = |p: &Protocol| p.estimate.is_none();
     let step_knob = |p: &Protocol| fixed(p) && p.rate_factor == 1.0 && p.mass_factor == 1.0;
     let rate_knob = |p: &Protocol| fixed(p) && p.step_factor == 1.0 && p.mass_factor == 1.0;
     let mass_knob = |p: &Protocol| fixed(p) && p.step_factor == 1.0 && p.rate_factor == 1.0;
-    let auto_knob = |p: &Protocol| p.label == "auto 0.9";
+    let auto_knob = |p: &Protocol| p.estimate.is_some();
     let mut series = vec![];
     for (what, y, dashed) in [
         ("peak", &(|e: &ProtocolErrors| e.peak_stress) as &dyn Fn(&ProtocolErrors) -> f64, false),
         ("σ 4–6 %", &|e: &ProtocolErrors| e.stress_at_5_percent, true),
     ] {
         for (name, pick) in
-            [("step", &step_knob as &dyn Fn(&Protocol) -> bool), ("rate", &rate_knob), ("mass", &mass_knob), ("auto", &auto_knob)]
+            [("step", &step_knob as &dyn Fn(&Protocol) -> bool), ("rate", &rate_knob), ("mass", &mass_knob), ("automatic", &auto_knob)]
         {
             if let Some(s) = knob(name, pick, y, dashed) {
                 series.push(Series { label: format!("{what}, {}", s.label), ..s });
