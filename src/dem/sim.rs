@@ -438,10 +438,12 @@ struct Workspace {
     pool: Option<(rayon::ThreadPool, usize)>,
     /// `pair_start[i]..pair_start[i+1]`: the list entries with first grain i.
     pair_start: Vec<u32>,
-    /// `j_pairs[j_start[j]..j_start[j+1]]`: the list entries with second grain j, ascending.
+    /// `j_out[j_start[j]..j_start[j+1]]`: the j sides of the pairs whose first grain lies in
+    /// another particle chunk than j, parked by the first force pass in list order (the pairs
+    /// within one chunk add their j side there and then).
     j_start: Vec<u32>,
-    j_pairs: Vec<u32>,
-    /// The j side of every pair, written by the first force pass.
+    /// Each list entry's slot in `j_out`, or [`IN_CHUNK`].
+    j_slot: Vec<u32>,
     j_out: Vec<JOut>,
     /// `wall_start[g]..wall_start[g+1]`: the wall-contact entries of grain g.
     wall_start: Vec<u32>,
@@ -699,6 +701,9 @@ struct DashpotRow {
 
 const WALL_PARTNER: u32 = u32::MAX;
 
+/// `Workspace::j_slot` of a pair whose two grains lie in one particle chunk.
+const IN_CHUNK: u32 = u32::MAX;
+
 /// What the implicit dashpot stage did to the energy account, J.
 struct DashpotStage {
     /// Change of kinetic energy of the free grains (≤ 0 when only grains touch).
@@ -897,7 +902,7 @@ impl Simulation {
                 pool,
                 pair_start: vec![],
                 j_start: vec![],
-                j_pairs: vec![],
+                j_slot: vec![],
                 j_out: vec![],
                 wall_start: vec![],
                 wall_out: vec![],
@@ -1475,8 +1480,11 @@ impl Simulation {
         let pool = pool_for(&ws.pool, n_particles);
         let c = PARTICLE_CHUNK;
         let t_pairs = Instant::now();
-        // Pass 1: each grain as i, in list order (the j side of each pair is parked in j_out),
-        // and its wall contacts (parked in wall_out, added in pass 2).
+        // Pass 1, per particle chunk: each grain's pairs as i in list order. The j side goes to
+        // j there and then when j lies in the same chunk, else it is parked in j_out (added in
+        // pass 2); then the chunk's wall contacts (also kept in wall_out for the walls'
+        // reactions). Every grain thus sums its contacts in one order fixed by the list and
+        // the chunking, whatever the thread count.
         let (sums, wall_power) = {
             let view = View {
                 x: position,
@@ -1498,7 +1506,7 @@ impl Simulation {
             let j_out = DisjointSlices::new(&mut ws.j_out);
             let wall_contacts = DisjointSlices::new(&mut st.wall_contacts);
             let wall_out = DisjointSlices::new(&mut ws.wall_out);
-            let (pair_start, wall_start) = (&ws.pair_start, &ws.wall_start);
+            let (pair_start, wall_start, j_slot) = (&ws.pair_start, &ws.wall_start, &ws.j_slot);
             let (extra_f, extra_t) = (&ws.extra_f, &ws.extra_t);
             let pass_i = |c: usize, f: &mut [Vector3<f64>], t: &mut [Vector3<f64>], d: &mut [f64]| -> (ContactSums, f64) {
                 let p0 = c * PARTICLE_CHUNK;
@@ -1507,34 +1515,45 @@ impl Simulation {
                 let (w0, w1) = (wall_start[p0] as usize, wall_start[p1] as usize);
                 // SAFETY: each task gets one particle chunk, chunks are disjoint, and the pairs
                 // and wall contacts are sorted by their first grain, so the ranges are too.
-                let (cs, outs, wcs, wouts) =
-                    unsafe { (pairs.range(k0, k1), j_out.range(k0, k1), wall_contacts.range(w0, w1), wall_out.range(w0, w1)) };
-                let mut local = ContactSums::default();
-                let mut k = 0;
+                let (cs, wcs, wouts) = unsafe { (pairs.range(k0, k1), wall_contacts.range(w0, w1), wall_out.range(w0, w1)) };
                 for a in 0..f.len() {
-                    let (mut fa, mut ta, mut da) = (g * mass[p0 + a] + extra_f[p0 + a], extra_t[p0 + a], d[a]);
-                    let end = pair_start[p0 + a + 1] as usize - k0;
-                    while k < end {
-                        outs[k] = match eval_pair(view, table, &mut cs[k], dt) {
-                            Some((o, s)) => {
-                                fa += o.force_i;
-                                ta += o.torque_i;
-                                da += 0.5 * o.friction;
-                                local.add(&s);
-                                JOut { force: -o.force_i, torque: o.torque_j, friction: 0.5 * o.friction }
-                            }
+                    f[a] = g * mass[p0 + a] + extra_f[p0 + a];
+                    t[a] = extra_t[p0 + a];
+                }
+                let mut local = ContactSums::default();
+                for (k, pc) in cs.iter_mut().enumerate() {
+                    let (i, j) = (pc.i as usize - p0, pc.j as usize);
+                    let out = eval_pair(view, table, pc, dt);
+                    if let Some((o, s)) = &out {
+                        f[i] += o.force_i;
+                        t[i] += o.torque_i;
+                        d[i] += 0.5 * o.friction;
+                        local.add(s);
+                    }
+                    if j < p1 {
+                        if let Some((o, _)) = &out {
+                            f[j - p0] -= o.force_i;
+                            t[j - p0] += o.torque_j;
+                            d[j - p0] += 0.5 * o.friction;
+                        }
+                    } else {
+                        let slot = j_slot[k0 + k] as usize;
+                        // SAFETY: every pair has its own slot, and each pair is in one task.
+                        let parked = unsafe { j_out.range(slot, slot + 1) };
+                        parked[0] = match &out {
+                            Some((o, _)) => JOut { force: -o.force_i, torque: o.torque_j, friction: 0.5 * o.friction },
                             None => JOut::default(),
                         };
-                        k += 1;
                     }
-                    f[a] = fa;
-                    t[a] = ta;
-                    d[a] = da;
                 }
                 let mut wall_power = 0.0;
                 for (c, out) in wcs.iter_mut().zip(wouts.iter_mut()) {
                     *out = match eval_wall(view, table, colliders, walls, c, dt) {
                         Some((o, s)) => {
+                            let a = c.grain as usize - p0;
+                            f[a] += o.force;
+                            t[a] += o.torque;
+                            d[a] += o.friction;
                             wall_power += o.force.dot(&walls[c.wall as usize].velocity);
                             local.add(&s);
                             o
@@ -1568,9 +1587,8 @@ impl Simulation {
             }
             (sums, wall_power)
         };
-        // Pass 2: each grain as j in list order, then its walls: with pass 1, every grain sums
-        // its contacts in one canonical order, whatever the thread count. Then the kick.
-        let (j_start, j_pairs, j_out, wall_start, wall_out) = (&ws.j_start, &ws.j_pairs, &ws.j_out, &ws.wall_start, &ws.wall_out);
+        // Pass 2: each grain adds its parked j sides in list order, then the kick.
+        let (j_start, j_out) = (&ws.j_start, &ws.j_out);
         let (v_end, w_end) = (&ws.v_end, &ws.w_end);
         let half = 0.5 * dt;
         let pass_j = |c: usize,
@@ -1584,13 +1602,7 @@ impl Simulation {
             let (mut ke, mut drive, mut grav, mut background) = (0.0, 0.0, 0.0, 0.0);
             for a in 0..f.len() {
                 let p = p0 + a;
-                for &k in &j_pairs[j_start[p] as usize..j_start[p + 1] as usize] {
-                    let o = &j_out[k as usize];
-                    f[a] += o.force;
-                    t[a] += o.torque;
-                    d[a] += o.friction;
-                }
-                for o in &wall_out[wall_start[p] as usize..wall_start[p + 1] as usize] {
+                for o in &j_out[j_start[p] as usize..j_start[p + 1] as usize] {
                     f[a] += o.force;
                     t[a] += o.torque;
                     d[a] += o.friction;
@@ -1938,22 +1950,29 @@ fn index_lists(st: &SimState, ws: &mut Workspace) {
     ws.pair_start.resize(n + 1, 0);
     ws.j_start.clear();
     ws.j_start.resize(n + 1, 0);
+    let crosses = |c: &PairContact| c.i as usize / PARTICLE_CHUNK != c.j as usize / PARTICLE_CHUNK;
     for c in &st.pairs {
         ws.pair_start[c.i as usize + 1] += 1;
-        ws.j_start[c.j as usize + 1] += 1;
+        if crosses(c) {
+            ws.j_start[c.j as usize + 1] += 1;
+        }
     }
     for a in 0..n {
         ws.pair_start[a + 1] += ws.pair_start[a];
         ws.j_start[a + 1] += ws.j_start[a];
     }
     let mut fill = ws.j_start.clone();
-    ws.j_pairs.clear();
-    ws.j_pairs.resize(st.pairs.len(), 0);
-    for (k, c) in st.pairs.iter().enumerate() {
-        ws.j_pairs[fill[c.j as usize] as usize] = k as u32;
-        fill[c.j as usize] += 1;
-    }
-    ws.j_out.resize(st.pairs.len(), JOut::default());
+    ws.j_slot.clear();
+    ws.j_slot.extend(st.pairs.iter().map(|c| {
+        if crosses(c) {
+            fill[c.j as usize] += 1;
+            fill[c.j as usize] - 1
+        } else {
+            IN_CHUNK
+        }
+    }));
+    ws.j_out.clear();
+    ws.j_out.resize(ws.j_start[n] as usize, JOut::default());
     ws.wall_start.clear();
     ws.wall_start.resize(n + 1, 0);
     for c in &st.wall_contacts {
@@ -2133,6 +2152,8 @@ pub fn validate_state(st: &SimState) -> Result<(), SimError> {
 
 /// How often, in steps, an automatic step is checked against the running critical step
 /// between rows ([`Simulation::check_step_against_running_limit`]): one estimate (a pass over
-/// the contacts and bonds, about one force pass) per 500 steps costs 0.2 % of the run, and the
-/// limit moves by well under 1 % in 500 steps of the shipped scenes.
+/// the contacts and bonds, about one force pass) per 500 steps costs 0.2 % of the run
+/// (`AutoModes`' Lanczos estimate: 16 steps' worth, 3 %). In 500 steps of a densifying packing
+/// (`rolling_cs0_small`) the fastest mode's limit moved 0.4 %, the bound's up to 2.7 % (a new
+/// contact at a grain with z others lowers the bound by up to 1 − √(z/(z+1))).
 pub const AUTO_STEP_CHECK_STEPS: u64 = 500;

@@ -151,11 +151,19 @@ pub struct PileResult {
     pub kinetic_over_weight_radius: f64,
     /// Grain–grain contacts carrying force at the end.
     pub contacts: usize,
-    /// Spearman rank correlation of each contact's normal force with its overlap, 1.
+    /// Spearman rank correlation of each contact's normal force with its own Hertz force's
+    /// shape √R* δ^{3/2} (its overlap δ and R* = r_i r_j/(r_i + r_j): the radii differ by
+    /// ±10 %), 1.
     pub force_overlap_correlation: f64,
     /// Deepest and median grain–grain overlap over the mean radius, 1.
     pub max_overlap_over_radius: f64,
     pub median_overlap_over_radius: f64,
+}
+
+/// √R* δ^{3/2}, m²: what Hertz's force (4.12) is proportional to for radii `ri`, `rj` (m) at
+/// overlap `delta` (m), one material.
+fn hertz_shape(ri: f64, rj: f64, delta: f64) -> f64 {
+    (ri * rj / (ri + rj)).sqrt() * delta.max(0.0).powf(1.5)
 }
 
 /// The grains of the pile: `n` radii and start positions on a jittered lattice in a box
@@ -249,11 +257,12 @@ pub fn pile(n: usize, duration: f64, rapier_dts: &[f64], seed: u64) -> Result<Ve
     sim.run_steps(steps).map_err(|e| e.to_string())?;
     let s = &sim.state;
     let p = &s.particles;
-    let (mut forces, mut overlaps) = (vec![], vec![]);
+    let (mut forces, mut overlaps, mut hertz) = (vec![], vec![], vec![]);
     for c in s.pairs.iter().filter(|c| c.state.touching && c.state.normal_force > 0.0) {
         let (i, j) = (c.i as usize, c.j as usize);
         forces.push(c.state.normal_force);
         overlaps.push(p.radius[i] + p.radius[j] - (p.position[i] - p.position[j]).norm());
+        hertz.push(hertz_shape(p.radius[i], p.radius[j], *overlaps.last().unwrap()));
     }
     // The grains' push on the floor (wall 0), the reaction the floor carries.
     let floor_load = s.walls[0].force.z.abs();
@@ -266,7 +275,7 @@ pub fn pile(n: usize, duration: f64, rapier_dts: &[f64], seed: u64) -> Result<Ve
         support_over_weight: s.walls.iter().map(|w| w.force.z).sum::<f64>().abs() / weight,
         kinetic_over_weight_radius: s.energy.kinetic / (weight * mean_r),
         contacts: forces.len(),
-        force_overlap_correlation: rank_correlation(&forces, &overlaps),
+        force_overlap_correlation: rank_correlation(&forces, &hertz),
         max_overlap_over_radius: overlaps.iter().copied().fold(0.0, f64::max) / mean_r,
         median_overlap_over_radius: median(overlaps) / mean_r,
     };
@@ -305,7 +314,7 @@ fn rapier_pile(grains: &[(Vector3<f64>, f64)], side: f64, duration: f64, rapier_
         w.step();
     }
     let index: std::collections::HashMap<ColliderHandle, usize> = handles.iter().enumerate().map(|(k, h)| (h.1, k)).collect();
-    let (mut floor_impulse, mut support_impulse, mut forces, mut overlaps) = (0.0, 0.0, vec![], vec![]);
+    let (mut floor_impulse, mut support_impulse, mut forces, mut overlaps, mut hertz) = (0.0, 0.0, vec![], vec![], vec![]);
     for pair in w.narrow_phase.contact_pairs() {
         let impulse = pair.total_impulse();
         if fixed.contains(&pair.collider1) || fixed.contains(&pair.collider2) {
@@ -319,6 +328,7 @@ fn rapier_pile(grains: &[(Vector3<f64>, f64)], side: f64, duration: f64, rapier_
                 let (xi, xj) = (nvec(w.bodies[handles[i].0].translation()), nvec(w.bodies[handles[j].0].translation()));
                 forces.push(magnitude / rapier_dt);
                 overlaps.push(grains[i].1 + grains[j].1 - (xi - xj).norm());
+                hertz.push(hertz_shape(grains[i].1, grains[j].1, *overlaps.last().unwrap()));
             }
         }
     }
@@ -338,7 +348,7 @@ fn rapier_pile(grains: &[(Vector3<f64>, f64)], side: f64, duration: f64, rapier_
         support_over_weight: support_impulse / rapier_dt / weight,
         kinetic_over_weight_radius: kinetic / (weight * mean_r),
         contacts: forces.len(),
-        force_overlap_correlation: rank_correlation(&forces, &overlaps),
+        force_overlap_correlation: rank_correlation(&forces, &hertz),
         max_overlap_over_radius: overlaps.iter().copied().fold(0.0, f64::max) / mean_r,
         median_overlap_over_radius: median(overlaps) / mean_r,
     }

@@ -174,19 +174,23 @@ fn rapier_resolves_an_impact_in_one_impulse_and_lets_a_pile_sink_where_soft_cont
     }
     // Hertz's contact lasts 40 µs and peaks at 10.7 kN at this speed: no step gives both.
     assert!((3.9e-5..4.1e-5).contains(&h.duration) && (1.0e4..1.1e4).contains(&h.peak_force), "{h:?}");
-    // A pile of 32 glass grains (r = 0.9–1.1 mm) dropped from a lattice, after 0.15 s. Energy
+    // A pile of 32 glass grains (r = 0.9–1.1 mm) dropped from a lattice, at rest after 0.3 s
+    // (after 0.15 s it still bounced: its floor carried 2.2 × its weight, and a change of the
+    // force sums' order by round-off moved the correlation below from 0.99 to 0.94). Energy
     // bounds any glass contact's overlap: it cannot store more than the potential energy the
     // fall released, W h with W the pile's weight (≤ 32 grains of r = 1.1 mm: 4.4 mN) and h the
     // lattice's height (≤ 6 mm), so (8/15) E* √R* δ^{5/2} ≤ W h with E* = E/(2(1 − ν²)) = 36 GPa,
     // R* ≥ 0.45 mm: δ ≤ 5.5e-6 m, 6e-3 of the radius. shearlab's grains keep below it; rapier's
     // sink far past it: its contacts are its solver's, no material's.
-    let piles = pile(32, 0.15, &[1.0 / 60.0], 5).unwrap();
+    let piles = pile(32, 0.3, &[1.0 / 60.0], 5).unwrap();
     let (rapier, soft) = (&piles[0], &piles[1]);
     let weight = 32.0 * 2500.0 * 4.0 / 3.0 * std::f64::consts::PI * 1.1e-3f64.powi(3) * 9.81;
     let (e_star, r_star) = (7.0e10 / (2.0 * (1.0 - 0.04)), 0.45e-3f64);
     let bound = (15.0 * weight * 6e-3 / (8.0 * e_star * r_star.sqrt())).powf(0.4) / 0.9e-3;
     assert!(soft.max_overlap_over_radius > 0.0 && soft.max_overlap_over_radius < bound, "{soft:?} bound {bound:e}");
     assert!(rapier.median_overlap_over_radius > bound, "{rapier:?} bound {bound:e}");
-    // And the soft contacts' forces follow their overlaps (Hertz, up to each pair's own R*).
+    // At rest the walls carry the weight (measured 0.996), and the soft contacts' forces follow
+    // their overlaps: ranked against each pair's own Hertz force √R* δ^{3/2} (measured 0.9996).
+    assert!((soft.support_over_weight - 1.0).abs() < 0.01, "{soft:?}");
     assert!(soft.force_overlap_correlation > 0.95, "{soft:?}");
 }

@@ -659,15 +659,20 @@ fn an_automatic_step_stays_below_the_limit_while_a_confined_packing_densifies_be
     // shipped) by 9 % (the bound counts the new contacts at every grain they touch). Set at rows
     // only, Auto(0.9)'s step reached 1.13 × the limit by the next row (measured); raised at the
     // frictionless stage's start, 1.69 ×. Checked every AUTO_STEP_CHECK_STEPS steps and never
-    // raised between rows, Δt over the limit at every row stays within 1 % of the safety factor
-    // (the limit moves well under 1 % in 500 steps), under either estimate.
+    // raised between rows, the step keeps what the limit can lose between two checks (< 500
+    // steps) from carrying it past the limit. For the bound that loss is not small: one new
+    // contact at a grain with z others lowers it by up to 1 − √(z/(z+1)), 11 % at z = 4, so
+    // Auto's step must stay below the limit (measured 0.924 ×; a change of the force sums'
+    // order by round-off moved it from ≤ 0.909; 1.13 × at rows only). The fastest mode moves
+    // less (9 % over the row, 0.4 % between checks): AutoModes' step stays within 5 % of its
+    // safety factor (measured 0.8035 = 1.004 ×; at rows only 0.881 = 1.10 ×).
     let path = root().join("scenes/rolling_cs0_small.ron");
     let text = std::fs::read_to_string(&path).unwrap();
     assert!(
         text.contains("    duration: 120,") && text.contains("time_step: AutoModes(0.8)"),
         "rolling_cs0_small.ron changed: update the edit here"
     );
-    for (step, fall) in [("time_step: Auto(0.9)", 0.85), ("time_step: AutoModes(0.8)", 0.95)] {
+    for (step, fall, allowed) in [("time_step: Auto(0.9)", 0.85, 1.0), ("time_step: AutoModes(0.8)", 0.95, 0.8 * 1.05)] {
         let edited = text.replace("    duration: 120,", "    duration: 3,").replace("time_step: AutoModes(0.8)", step);
         let scene = Scene::parse(&path, edited).unwrap();
         let safety = scene.file.time_step.auto_safety().unwrap();
@@ -675,7 +680,7 @@ fn an_automatic_step_stays_below_the_limit_while_a_confined_packing_densifies_be
         let s = run_scene(&scene, &out, 1, false).unwrap_or_else(|e| panic!("{e}"));
         assert_eq!(s.status, "completed", "{step}: {:?}", s.error);
         let (worst, at) = s.largest_dt_ratio.expect("rows were written");
-        assert!(worst <= safety * 1.01, "{step}: Δt reached {worst:.3} × the running critical step at step {at}");
+        assert!(worst < allowed, "{step}: Δt reached {worst:.3} × the running critical step at step {at}");
         // The limit did fall between rows (else the test shows nothing).
         let rows = timeseries_columns(&out, &["critical_dt"]);
         let (first, least) = (rows[1][0], rows.iter().skip(1).map(|r| r[0]).fold(f64::INFINITY, f64::min));

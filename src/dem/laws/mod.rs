@@ -17,7 +17,7 @@ use nalgebra::Vector3;
 /// Rotates a history spring into the tangent plane of the current normal `n`, keeping its
 /// length: step 1 of MODEL.md §4 (and of the rolling spring, §5). Without it a spring carried
 /// along a rolling contact would acquire a normal component and stop being tangential.
-#[inline]
+#[inline(always)]
 pub fn rotate_into_tangent_plane(spring: &mut Vector3<f64>, n: &Vector3<f64>) {
     let len2 = spring.norm_squared();
     if len2 == 0.0 {

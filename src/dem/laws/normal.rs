@@ -25,7 +25,7 @@ pub struct NormalResponse {
 /// - Linear (4.16): f = K_n^lin δ + D_n δ̇; stored energy ½ K_n^lin δ².
 ///
 /// The sum is clamped at 0 (a damped contact never pulls, MODEL.md §3).
-#[inline]
+#[inline(always)]
 pub fn normal_force(law: &PairNormal, delta: f64, delta_dot: f64, r_star: f64, m_star: f64) -> NormalResponse {
     let (elastic, energy, damping) = match *law {
         PairNormal::Hertz { e_star, damping } => {

@@ -47,7 +47,7 @@ pub struct TangentialResponse {
 ///
 /// `dt = 0` evaluates the force without advancing the history (used for the initial force).
 #[allow(clippy::too_many_arguments)]
-#[inline]
+#[inline(always)]
 pub fn tangential_force(
     spring: &mut Vector3<f64>,
     n: &Vector3<f64>,
