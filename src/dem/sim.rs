@@ -52,8 +52,10 @@ pub const PARALLEL_MIN_PARTICLES: usize = 4096;
 /// and seemed to hang). The loops split into chunks of [`PARTICLE_CHUNK`] particles, so more
 /// threads than a few hundred cannot be used by any specimen shipped.
 pub const MAX_THREADS: usize = 256;
-/// Particles per task in the integration loops, and per partial sum.
-pub const PARTICLE_CHUNK: usize = 256;
+/// Particles per task in the integration loops, and per partial sum. A pair whose grains
+/// share a chunk adds its j side in the first force pass; a larger chunk keeps more pairs
+/// there (issue #15: 1 024 against 256 gave +3 % on the peers' 10 000-grain workload).
+pub const PARTICLE_CHUNK: usize = 1024;
 /// The largest tolerance of the energy guard (see [`energy_tolerance`]): a step at or above its
 /// estimated limit (a stability study) may create up to this multiple of the energy a window
 /// was given. A stable Verlet step near its limit (0.95 Δt_c) shows up to ~10× the true
