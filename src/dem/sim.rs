@@ -49,13 +49,18 @@ pub const PAIR_CHUNK: usize = 1024;
 /// Measured with `shearlab bench`: at 1 000 grains two threads were 10 % slower than one.
 pub const PARALLEL_MIN_PARTICLES: usize = 4096;
 /// Most worker threads a simulation starts (issue #16: `--threads 100000` started that many
-/// and seemed to hang). The loops split into chunks of [`PARTICLE_CHUNK`] particles, so more
+/// and seemed to hang). The loops split into chunks of at least 256 particles ([`particle_chunk`]), so more
 /// threads than a few hundred cannot be used by any specimen shipped.
 pub const MAX_THREADS: usize = 256;
-/// Particles per task in the integration loops, and per partial sum. A pair whose grains
-/// share a chunk adds its j side in the first force pass; a larger chunk keeps more pairs
-/// there (issue #15: 1 024 against 256 gave +3 % on the peers' 10 000-grain workload).
-pub const PARTICLE_CHUNK: usize = 1024;
+/// Particles per task in the integration loops, and per partial sum, for a system of `n`
+/// particles: n/16 rounded up to a power of two, within [256, 1 024]. It depends on n alone,
+/// so every thread count sums in the same order. A pair whose grains share a chunk adds its j
+/// side in the first force pass; a larger chunk keeps more pairs there (issue #15: 1 024
+/// against 256 gave +3 % on the peers' 10 000-grain workload), while at least ~14 chunks keep
+/// two threads balanced on the 6 720-grain specimens (7 chunks of 1 024 would split 4 : 3).
+pub fn particle_chunk(n: usize) -> usize {
+    (n / 16).next_power_of_two().clamp(256, 1024)
+}
 /// The largest tolerance of the energy guard (see [`energy_tolerance`]): a step at or above its
 /// estimated limit (a stability study) may create up to this multiple of the energy a window
 /// was given. A stable Verlet step near its limit (0.95 Δt_c) shows up to ~10× the true
@@ -1365,7 +1370,7 @@ impl Simulation {
                 &ws.ref_radius,
             ),
             Some(pool) => pool.install(|| {
-                let c = PARTICLE_CHUNK;
+                let c = particle_chunk(position.len());
                 (
                     position.par_chunks_mut(c),
                     velocity.par_chunks_mut(c),
@@ -1480,7 +1485,7 @@ impl Simulation {
             &mut st.particles;
         let n_particles = position.len();
         let pool = pool_for(&ws.pool, n_particles);
-        let c = PARTICLE_CHUNK;
+        let c = particle_chunk(n_particles);
         let t_pairs = Instant::now();
         // Pass 1, per particle chunk: each grain's pairs as i in list order. The j side goes to
         // j there and then when j lies in the same chunk, else it is parked in j_out (added in
@@ -1510,8 +1515,8 @@ impl Simulation {
             let wall_out = DisjointSlices::new(&mut ws.wall_out);
             let (pair_start, wall_start, j_slot) = (&ws.pair_start, &ws.wall_start, &ws.j_slot);
             let (extra_f, extra_t) = (&ws.extra_f, &ws.extra_t);
-            let pass_i = |c: usize, f: &mut [Vector3<f64>], t: &mut [Vector3<f64>], d: &mut [f64]| -> (ContactSums, f64) {
-                let p0 = c * PARTICLE_CHUNK;
+            let pass_i = |k: usize, f: &mut [Vector3<f64>], t: &mut [Vector3<f64>], d: &mut [f64]| -> (ContactSums, f64) {
+                let p0 = k * c;
                 let p1 = p0 + f.len();
                 let (k0, k1) = (pair_start[p0] as usize, pair_start[p1] as usize);
                 let (w0, w1) = (wall_start[p0] as usize, wall_start[p1] as usize);
@@ -1593,14 +1598,14 @@ impl Simulation {
         let (j_start, j_out) = (&ws.j_start, &ws.j_out);
         let (v_end, w_end) = (&ws.v_end, &ws.w_end);
         let half = 0.5 * dt;
-        let pass_j = |c: usize,
+        let pass_j = |k: usize,
                       f: &mut [Vector3<f64>],
                       t: &mut [Vector3<f64>],
                       d: &mut [f64],
                       v: &mut [Vector3<f64>],
                       w: &mut [Vector3<f64>]|
          -> [f64; 4] {
-            let p0 = c * PARTICLE_CHUNK;
+            let p0 = k * c;
             let (mut ke, mut drive, mut grav, mut background) = (0.0, 0.0, 0.0, 0.0);
             for a in 0..f.len() {
                 let p = p0 + a;
@@ -1952,7 +1957,8 @@ fn index_lists(st: &SimState, ws: &mut Workspace) {
     ws.pair_start.resize(n + 1, 0);
     ws.j_start.clear();
     ws.j_start.resize(n + 1, 0);
-    let crosses = |c: &PairContact| c.i as usize / PARTICLE_CHUNK != c.j as usize / PARTICLE_CHUNK;
+    let chunk = particle_chunk(n);
+    let crosses = |c: &PairContact| c.i as usize / chunk != c.j as usize / chunk;
     for c in &st.pairs {
         ws.pair_start[c.i as usize + 1] += 1;
         if crosses(c) {

@@ -255,6 +255,22 @@ fn run_with_pool(scene: &Scene, tag: &str, threads: usize) -> (PathBuf, RunSumma
 }
 
 #[test]
+fn particle_chunks_give_both_threads_work_and_keep_the_shipped_specimens_balanced() {
+    use shearlab::dem::sim::particle_chunk;
+    // The determinism test below runs the 1 000-grain dense box on two threads: it must
+    // split into several chunks, or the second thread would have nothing to do.
+    assert!(1000usize.div_ceil(particle_chunk(1000)) >= 2, "the dense box is one chunk");
+    // Two threads on the 6 720-grain biaxial specimens: with k chunks the slower thread
+    // takes ceil(k/2) of them, so an even split needs k even or large.
+    let k = 6720usize.div_ceil(particle_chunk(6720));
+    assert!(k % 2 == 0 || k >= 14, "6 720 grains in {k} chunks: two threads split {}:{}", k.div_ceil(2), k / 2);
+    for n in [1, 1000, 4096, 6720, 10_000, 50_000, 1 << 20] {
+        let c = particle_chunk(n);
+        assert!(c.is_power_of_two() && (256..=1024).contains(&c), "{n} grains: chunk {c}");
+    }
+}
+
+#[test]
 fn same_scene_twice_gives_identical_files_on_any_thread_count() {
     // The tangential demonstration (history, sliding) and the dense box (1000 grains, walls,
     // neighbour rebuilds, damping): traces and time series must match byte for byte. Both are
