@@ -90,10 +90,12 @@ pub struct ExperimentSummary {
     pub reference_state: Option<String>,
     /// Median grain diameter of the specimen at the start, m.
     pub d50_m: f64,
-    /// Largest axial stress of one row of the loading stage, Pa, and the axial strain there
-    /// (what `until_stress_drop` compares with). At a fast rate it is the drive's start-up
-    /// spike, not the specimen's strength: the strength angles read [`crate::lab::experiment::specimen_peak`]'s row
-    /// (`angles.peak_strain`).
+    /// Largest axial stress of any one step of the loading stage, Pa, and the axial strain there
+    /// (what `until_stress_drop` compares with; measured after every step, not only at rows).
+    /// At a fast rate it is the drive's start-up spike, and a one-step spike can top it later
+    /// (full `rolling_cs0`: 0.327 MPa at 9.4 % against 0.228 MPa in the largest row): it is not
+    /// the specimen's strength. The strength angles read [`crate::lab::experiment::specimen_peak`]'s
+    /// row (`angles.peak_strain`), the accuracy suite [`crate::lab::experiment::smoothed_peak`].
     #[serde(rename = "peak_stress_Pa")]
     pub peak_stress_pa: f64,
     pub strain_at_peak: f64,
