@@ -40,7 +40,7 @@ for N in $SIZES; do
   for rep in $(seq 1 "$REPS"); do
     for t in $THREADS; do
       json=$PEERS/logs/shearlab_${N}_t${t}_r$rep.json
-      /usr/bin/time -f "%M" -o "$json.mem" "$BIN" bench --data "$data" --steps "$STEPS" --threads "$t" --json "$json" > "$json.out" 2>&1
+      /usr/bin/time -f "%M" -o "$json.mem" "$BIN" bench --data "$data" --steps "$STEPS" --threads "$t" --no-estimates --json "$json" > "$json.out" 2>&1
       python3 - "$json" "$json.mem" "$START" "shearlab-t$t" "$N" "$rep" >> "$TSV" <<'EOF'
 import json, sys, datetime
 f, mem, start, cfg, n, rep = sys.argv[1:]

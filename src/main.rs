@@ -226,6 +226,11 @@ enum Command {
         /// instead of the walled packings of --sizes.
         #[arg(long, value_delimiter = ',')]
         data: Vec<PathBuf>,
+        /// Skip timing the two running-limit estimates on the final state. The peers step at a
+        /// fixed Δt and estimate nothing, and the fastest-mode estimate's Lanczos basis
+        /// (~460 B per grain) would set the process's peak memory: `benches/peers.sh` passes it.
+        #[arg(long)]
+        no_estimates: bool,
     },
     /// Record the saved states of a run folder (RUN_DIR/states/: a run made with
     /// --save-states, or a LAMMPS run read in by `import lammps`) into an .rrd file.
@@ -779,7 +784,7 @@ fn run(cli: Cli) -> Result<()> {
             println!("wrote {} (run it: shearlab run {})", out.display(), out.display());
             Ok(())
         }
-        Command::Bench { sizes, steps, threads, json, data } => {
+        Command::Bench { sizes, steps, threads, json, data, no_estimates } => {
             println!(
                 "{:>8} {:>7} {:>7} {:>10} {:>16} {:>9} {:>9} {:>10}",
                 "N", "threads", "steps", "wall [s]", "particle-steps/s", "contacts", "rebuilds", "bitwise=1T"
@@ -798,11 +803,11 @@ fn run(cli: Cli) -> Result<()> {
             for workload in workloads {
                 let rows = match &workload {
                     Workload::Walled(n) => {
-                        shearlab::app::bench::run(*n, steps, &threads).with_context(|| format!("benchmark at N = {n}"))?
+                        shearlab::app::bench::run(*n, steps, &threads, !no_estimates).with_context(|| format!("benchmark at N = {n}"))?
                     }
                     Workload::Data(file) => {
                         let st = shearlab::app::bench::data_state(&shearlab::io::lammps_data::LammpsData::load(file)?);
-                        shearlab::app::bench::run_state(&st, 1, steps, &threads)
+                        shearlab::app::bench::run_state(st, 1, steps, &threads, !no_estimates)
                             .with_context(|| format!("benchmark of {}", file.display()))?
                     }
                 };
@@ -825,14 +830,16 @@ fn run(cli: Cli) -> Result<()> {
                         st.kick_drift_seconds, st.neighbour_seconds, st.force_seconds
                     );
                     let per_step = row.wall_seconds / row.steps as f64;
-                    eprintln!(
-                        "         one running-limit estimate: bound {:.2e} s ({:.2} steps), fastest mode {:.2e} s ({:.1} steps; every 500 steps: {:.1} %)",
-                        row.bound_estimate_seconds,
-                        row.bound_estimate_seconds / per_step,
-                        row.modes_estimate_seconds,
-                        row.modes_estimate_seconds / per_step,
-                        100.0 * row.modes_estimate_seconds / per_step / 500.0
-                    );
+                    if let (Some(bound), Some(modes)) = (row.bound_estimate_seconds, row.modes_estimate_seconds) {
+                        eprintln!(
+                            "         one running-limit estimate: bound {:.2e} s ({:.2} steps), fastest mode {:.2e} s ({:.1} steps; every 500 steps: {:.1} %)",
+                            bound,
+                            bound / per_step,
+                            modes,
+                            modes / per_step,
+                            100.0 * modes / per_step / 500.0
+                        );
+                    }
                     all.push(row);
                 }
             }

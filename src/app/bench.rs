@@ -33,9 +33,10 @@ pub struct BenchRow {
     pub stages: crate::dem::sim::StepStats,
     /// Wall seconds of one running-limit estimate on the final state: the Gershgorin bound
     /// (`Auto`, [`Simulation::network_limit`]) and the fastest mode (`AutoModes`,
-    /// [`Simulation::modes_limit`]); a run under `Auto` makes one every 500 steps.
-    pub bound_estimate_seconds: f64,
-    pub modes_estimate_seconds: f64,
+    /// [`Simulation::modes_limit`]); a run under `Auto` makes one every 500 steps. `None`
+    /// where they were not timed.
+    pub bound_estimate_seconds: Option<f64>,
+    pub modes_estimate_seconds: Option<f64>,
 }
 
 fn bench_material() -> Vec<Material> {
@@ -98,18 +99,26 @@ pub fn data_state(data: &LammpsData) -> SimState {
 
 /// Runs `steps` timed steps (after 20 untimed warm-up steps) for each thread count on the
 /// walled packing of [`bench_state`].
-pub fn run(n: usize, steps: u64, threads: &[usize]) -> Result<Vec<BenchRow>, SimError> {
-    run_state(&bench_state(n, 1), 20, steps, threads)
+pub fn run(n: usize, steps: u64, threads: &[usize], estimates: bool) -> Result<Vec<BenchRow>, SimError> {
+    run_state(bench_state(n, 1), 20, steps, threads, estimates)
 }
 
 /// Runs `steps` timed steps of `initial` after `warm_up` untimed ones (the first builds the
-/// neighbour lists, as the peers' set-up does) for each thread count.
-pub fn run_state(initial: &SimState, warm_up: u64, steps: u64, threads: &[usize]) -> Result<Vec<BenchRow>, SimError> {
+/// neighbour lists, as the peers' set-up does) for each thread count; with `estimates`, times
+/// the two running-limit estimates on each final state.
+///
+/// The process holds one simulation at a time, and a copy of the first run's final state only
+/// where a later thread count is compared with it, so that its peak resident memory is the
+/// engine's own (the peers' table divides it by N).
+pub fn run_state(initial: SimState, warm_up: u64, steps: u64, threads: &[usize], estimates: bool) -> Result<Vec<BenchRow>, SimError> {
     let mut rows = vec![];
     let mut reference = None;
     let n = initial.particles.len();
-    for &t in threads {
-        let mut sim = Simulation::new(initial.clone(), t)?;
+    let mut initial = Some(initial);
+    for (k, &t) in threads.iter().enumerate() {
+        let last = k + 1 == threads.len();
+        let start_state = if last { initial.take() } else { initial.clone() };
+        let mut sim = Simulation::new(start_state.expect("taken at the last thread count only"), t)?;
         sim.run_steps(warm_up)?;
         let before = sim.stats().clone();
         let rebuilds = before.rebuilds;
@@ -117,15 +126,24 @@ pub fn run_state(initial: &SimState, warm_up: u64, steps: u64, threads: &[usize]
         sim.run_steps(steps)?;
         let wall = start.elapsed().as_secs_f64();
         let contacts = sim.state.contact_count().0 as f64 * 2.0 / n as f64;
-        let start = Instant::now();
-        std::hint::black_box(sim.network_limit());
-        let bound_estimate_seconds = start.elapsed().as_secs_f64();
-        let start = Instant::now();
-        std::hint::black_box(sim.modes_limit());
-        let modes_estimate_seconds = start.elapsed().as_secs_f64();
+        let timed = |estimate: &dyn Fn() -> ()| {
+            estimates.then(|| {
+                let start = Instant::now();
+                estimate();
+                start.elapsed().as_secs_f64()
+            })
+        };
+        let bound_estimate_seconds = timed(&|| {
+            std::hint::black_box(sim.network_limit());
+        });
+        let modes_estimate_seconds = timed(&|| {
+            std::hint::black_box(sim.modes_limit());
+        });
         let matches = match &reference {
             None => {
-                reference = Some(sim.state.clone());
+                if !last {
+                    reference = Some(sim.state.clone());
+                }
                 None
             }
             Some(r) => Some(*r == sim.state),

@@ -139,6 +139,24 @@ impl Particles {
         self.position.is_empty()
     }
 
+    /// Makes room for `additional` more particles in every field, exactly: pushing one by one
+    /// rounds each field's capacity up to a power of two, up to twice what a large import needs.
+    pub fn reserve_exact(&mut self, additional: usize) {
+        self.position.reserve_exact(additional);
+        self.velocity.reserve_exact(additional);
+        self.orientation.reserve_exact(additional);
+        self.angular_velocity.reserve_exact(additional);
+        self.rotation.reserve_exact(additional);
+        self.radius.reserve_exact(additional);
+        self.mass.reserve_exact(additional);
+        self.inertia.reserve_exact(additional);
+        self.force.reserve_exact(additional);
+        self.torque.reserve_exact(additional);
+        self.material.reserve_exact(additional);
+        self.motion.reserve_exact(additional);
+        self.dissipated.reserve_exact(additional);
+    }
+
     /// Appends a sphere of radius `radius` (m) and density `density` (kg/m³) at rest at
     /// `position`; returns its index.
     pub fn push(&mut self, position: Vector3<f64>, radius: f64, density: f64, material: u16) -> usize {

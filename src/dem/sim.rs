@@ -1426,21 +1426,8 @@ impl Simulation {
         for &(i, j) in &candidates {
             pair_law(&ws.table, st, i as usize, j as usize)?;
         }
-        let old = std::mem::take(&mut st.pairs);
-        let mut o = old.iter().peekable();
-        st.pairs = candidates
-            .into_iter()
-            .map(|(i, j)| {
-                while o.peek().is_some_and(|c| (c.i, c.j) < (i, j)) {
-                    o.next();
-                }
-                let state = match o.peek() {
-                    Some(c) if (c.i, c.j) == (i, j) => c.state,
-                    _ => ContactState::default(),
-                };
-                PairContact { i, j, state }
-            })
-            .collect();
+        carry_pairs_over(&mut st.pairs, &candidates);
+        drop(candidates);
         let old = std::mem::take(&mut st.wall_contacts);
         let mut o = old.iter().peekable();
         let mut walls = Vec::new();
@@ -1948,6 +1935,39 @@ fn domain_of(st: &SimState) -> (Vector3<f64>, Vector3<f64>) {
     (lo, hi)
 }
 
+/// Replaces the candidate list `pairs` (sorted by (i, j)) by `keys` (sorted, unique),
+/// carrying the state of every pair in both over and opening the new ones, in place: the
+/// pairs that left are dropped in one forward pass, then the list is spread to its new length
+/// backwards (each kept pair moves to a higher or equal index, so none is overwritten before
+/// it is read). Holding the old and the new list at once, as a merge into a new vector does,
+/// would double the largest allocation of the step at every rebuild (issue #15's memory).
+fn carry_pairs_over(pairs: &mut Vec<PairContact>, keys: &[(u32, u32)]) {
+    let mut k = 0;
+    pairs.retain(|c| {
+        while k < keys.len() && keys[k] < (c.i, c.j) {
+            k += 1;
+        }
+        k < keys.len() && keys[k] == (c.i, c.j)
+    });
+    let mut s = pairs.len();
+    if keys.len() > pairs.capacity() {
+        // Some headroom, so the list's slow growth during a test does not reallocate it
+        // (and hold two copies for a moment) at every rebuild.
+        pairs.reserve_exact(keys.len() + keys.len() / 32 - pairs.len());
+    }
+    pairs.resize(keys.len(), PairContact { i: 0, j: 0, state: ContactState::default() });
+    for (slot, &(i, j)) in keys.iter().enumerate().rev() {
+        let state = if s > 0 && (pairs[s - 1].i, pairs[s - 1].j) == (i, j) {
+            s -= 1;
+            pairs[s].state
+        } else {
+            ContactState::default()
+        };
+        pairs[slot] = PairContact { i, j, state };
+    }
+    debug_assert_eq!(s, 0);
+}
+
 /// The CSR indices of the candidate lists `st.pairs` (sorted by i) and `st.wall_contacts`
 /// (sorted by grain): by i, by j (slots in increasing pair order), by grain.
 fn index_lists(st: &SimState, ws: &mut Workspace) {
@@ -1980,7 +2000,13 @@ fn index_lists(st: &SimState, ws: &mut Workspace) {
         }
     }));
     ws.j_out.clear();
-    ws.j_out.resize(ws.j_start[n] as usize, JOut::default());
+    let parked = ws.j_start[n] as usize;
+    if parked > ws.j_out.capacity() {
+        // Exact, with a little headroom: `resize` alone would round the capacity up to twice
+        // what a large list needs (56 B per parked pair, issue #15's memory).
+        ws.j_out.reserve_exact(parked + parked / 32);
+    }
+    ws.j_out.resize(parked, JOut::default());
     ws.wall_start.clear();
     ws.wall_start.resize(n + 1, 0);
     for c in &st.wall_contacts {
@@ -2165,3 +2191,59 @@ pub fn validate_state(st: &SimState) -> Result<(), SimError> {
 /// (`rolling_cs0_small`) the fastest mode's limit moved 0.4 %, the bound's up to 2.7 % (a new
 /// contact at a grain with z others lowers the bound by up to 1 − √(z/(z+1))).
 pub const AUTO_STEP_CHECK_STEPS: u64 = 500;
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::dem::rng::Rng;
+
+    /// The merge into a new vector that `carry_pairs_over` replaces.
+    fn merged(old: &[PairContact], keys: &[(u32, u32)]) -> Vec<PairContact> {
+        let mut o = old.iter().peekable();
+        keys.iter()
+            .map(|&(i, j)| {
+                while o.peek().is_some_and(|c| (c.i, c.j) < (i, j)) {
+                    o.next();
+                }
+                let state = match o.peek() {
+                    Some(c) if (c.i, c.j) == (i, j) => c.state,
+                    _ => ContactState::default(),
+                };
+                PairContact { i, j, state }
+            })
+            .collect()
+    }
+
+    /// Sorted unique keys, each of `0..n × 0..n` kept with probability `keep`.
+    fn keys(rng: &mut Rng, n: u32, keep: f64) -> Vec<(u32, u32)> {
+        (0..n).flat_map(|i| (i + 1..n).map(move |j| (i, j))).filter(|_| rng.uniform() < keep).collect()
+    }
+
+    #[test]
+    fn the_in_place_carry_over_keeps_every_surviving_state_and_opens_the_new_pairs() {
+        let mut rng = Rng::new(11);
+        let (mut carried, mut opened) = (0, 0);
+        // Lists that shrink, grow, lose their ends, or are emptied: pairs that left, joined
+        // and stayed interleave in every pattern.
+        for (keep_old, keep_new) in [(0.5, 0.5), (0.9, 0.2), (0.2, 0.9), (0.0, 0.7), (0.7, 0.0), (1.0, 1.0)] {
+            for _ in 0..20 {
+                let old: Vec<PairContact> = keys(&mut rng, 30, keep_old)
+                    .into_iter()
+                    .map(|(i, j)| {
+                        let mut state = ContactState { touching: true, normal_force: rng.uniform(), ..Default::default() };
+                        state.tangential_spring.x = rng.uniform();
+                        PairContact { i, j, state }
+                    })
+                    .collect();
+                let new = keys(&mut rng, 30, keep_new);
+                let mut pairs = old.clone();
+                carry_pairs_over(&mut pairs, &new);
+                let expected = merged(&old, &new);
+                assert_eq!(pairs, expected, "keep {keep_old} → {keep_new}");
+                carried += expected.iter().filter(|c| c.state.touching).count();
+                opened += expected.iter().filter(|c| !c.state.touching).count();
+            }
+        }
+        assert!(carried > 1000 && opened > 1000, "both paths ran: {carried} carried, {opened} opened");
+    }
+}

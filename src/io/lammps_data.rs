@@ -191,6 +191,7 @@ impl LammpsData {
     /// Appends the atoms to `st` as grains of material `material`, each with its diameter,
     /// density and velocities, wrapped into `st`'s periodic box.
     pub fn push_into(&self, st: &mut SimState, material: u16) {
+        st.particles.reserve_exact(self.atoms.len());
         for a in &self.atoms {
             let i = st.particles.push(st.periodic.wrap(a.position), 0.5 * a.diameter, a.density, material);
             st.particles.velocity[i] = a.velocity;
