@@ -7,36 +7,22 @@ use serde::{Deserialize, Serialize};
 use super::laws::{self, rolling::RollingParams};
 use super::material::PairParams;
 
-/// History and last response of one candidate contact (grain–grain or grain–wall).
+/// History and last response of one candidate contact (grain–grain or grain–wall): what
+/// every contact law needs. The rolling spring and the implicit dashpot's record live beside
+/// it ([`RollingHistory`], [`DashpotHistory`]), only where a scene has rolling resistance or
+/// implicit dashpots: a grain pair's record is 72 B instead of 160 (issue #15's memory).
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 pub struct ContactState {
     /// Whether the bodies overlap (δ > 0). The springs exist only while true.
     pub touching: bool,
     /// Whether the tangential force was at the sliding limit in the last step.
     pub sliding: bool,
-    /// Whether the rolling moment was at its cap ζ|m̄| in the last step.
-    pub rolling_plastic: bool,
     /// Tangential spring u_t, m (4.17).
     pub tangential_spring: Vector3<f64>,
-    /// Rolling spring ϕ_r, rad (4.24).
-    pub rolling_spring: Vector3<f64>,
     /// Normal force magnitude f_n of the last step, N.
     pub normal_force: f64,
     /// Tangential force on the first body (i, or the grain), N.
     pub tangential_force: Vector3<f64>,
-    /// Rolling moment on the first body, N·m.
-    pub rolling_moment: Vector3<f64>,
-    /// Unit normal from the first body towards the partner in the last step (implicit
-    /// dashpots, [`crate::dem::state::DashpotScheme::Implicit`]).
-    #[serde(default)]
-    pub normal: Vector3<f64>,
-    /// Normal dashpot coefficient D_n of the last step, N·s/m (implicit dashpots).
-    #[serde(default)]
-    pub damping_coefficient: f64,
-    /// The implicit dashpot's share of `normal_force` in the last step, N (≥ −elastic part:
-    /// the sum never pulls). 0 under explicit dashpots, whose share is inside `normal_force`.
-    #[serde(default)]
-    pub damper_force: f64,
 }
 
 impl ContactState {
@@ -47,6 +33,36 @@ impl ContactState {
     }
 }
 
+/// The rolling spring of one contact and its last moment (rolling resistance, MODEL.md §5).
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct RollingHistory {
+    /// Whether the rolling moment was at its cap ζ|m̄| in the last step.
+    pub plastic: bool,
+    /// Rolling spring ϕ_r, rad (4.24).
+    pub spring: Vector3<f64>,
+    /// Rolling moment on the first body, N·m.
+    pub moment: Vector3<f64>,
+}
+
+/// What the implicit normal dashpot ([`crate::dem::state::DashpotScheme::Implicit`]) keeps of
+/// one contact between the force pass and its solve, and for the next step.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct DashpotHistory {
+    /// Unit normal from the first body towards the partner in the last step.
+    pub normal: Vector3<f64>,
+    /// Normal dashpot coefficient D_n of the last step, N·s/m.
+    pub damping_coefficient: f64,
+    /// The implicit dashpot's share of `normal_force` in the last step, N (≥ −elastic part:
+    /// the sum never pulls).
+    pub damper_force: f64,
+}
+
+/// The optional histories of one contact, where its scene keeps them.
+pub struct Extras<'a> {
+    pub rolling: Option<&'a mut RollingHistory>,
+    pub dashpot: Option<&'a mut DashpotHistory>,
+}
+
 /// A candidate grain pair (i < j) of the Verlet list, with its contact state.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct PairContact {
@@ -55,12 +71,27 @@ pub struct PairContact {
     pub state: ContactState,
 }
 
-/// A candidate grain–wall pair, with its contact state.
+/// A candidate grain–wall pair, with its contact state. The walls' contacts are few, so they
+/// keep their optional histories inline.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct WallContact {
     pub grain: u32,
     pub wall: u16,
     pub state: ContactState,
+    #[serde(default)]
+    pub rolling: RollingHistory,
+    #[serde(default)]
+    pub dashpot: DashpotHistory,
+}
+
+impl WallContact {
+    /// Opens the contact: every history dropped.
+    #[inline]
+    pub fn release(&mut self) {
+        self.state.release();
+        self.rolling = RollingHistory::default();
+        self.dashpot = DashpotHistory::default();
+    }
 }
 
 /// Geometry and kinematics of one touching contact, seen from the first body i.
@@ -110,13 +141,23 @@ pub struct ContactResponse {
 /// (`Simulation`'s implicit dashpot stage). The Coulomb limit μ f_n and the rolling cap then see
 /// the elastic part plus the dashpot force of the previous step (one step late).
 #[inline(always)]
-pub fn evaluate(p: &PairParams, k: &ContactKinematics, st: &mut ContactState, dt: f64, implicit_dashpot: bool) -> ContactResponse {
+pub fn evaluate(
+    p: &PairParams,
+    k: &ContactKinematics,
+    st: &mut ContactState,
+    extras: Extras,
+    dt: f64,
+    implicit_dashpot: bool,
+) -> ContactResponse {
     let n = k.n;
     // δ̇ = (v_i − v_j)·n: the rotational terms of v_c are perpendicular to n.
     let vn_end = k.v_c_end.dot(&n);
     let normal = laws::normal_force(&p.normal, k.delta, if implicit_dashpot { 0.0 } else { vn_end }, k.r_star, k.m_star);
     // The normal force the Coulomb limit and the rolling cap see.
-    let limit_force = if implicit_dashpot { (normal.elastic + st.damper_force).max(0.0) } else { normal.force };
+    let limit_force = match (implicit_dashpot, &extras.dashpot) {
+        (true, Some(d)) => (normal.elastic + d.damper_force).max(0.0),
+        _ => normal.force,
+    };
     let v_t = k.v_c - n * k.v_c.dot(&n);
     let v_t_end = k.v_c_end - n * vn_end;
     let k_t = p.tangential.stiffness(k.r_star, k.delta);
@@ -140,30 +181,34 @@ pub fn evaluate(p: &PairParams, k: &ContactKinematics, st: &mut ContactState, dt
     let mut friction = tan.dissipation;
     let mut energy = normal.energy + tan.energy;
     let mut moment = Vector3::zeros();
-    st.rolling_plastic = false;
-    if p.rolling_shape > 0.0 {
-        let d_n = if p.rolling_damping { normal.damping } else { 0.0 };
-        let rp = RollingParams::new(p.rolling_shape, 2.0 * k.r_star, p.rolling_stiffness, d_n, limit_force, p.rolling_limit);
-        let w = k.omega_rel * dt;
-        let dphi_r = w - n * n.dot(&w); // (4.9): twisting is not resisted
-        let rate_end = k.omega_rel_end - n * n.dot(&k.omega_rel_end);
-        let roll = laws::rolling_moment(&mut st.rolling_spring, &n, &dphi_r, &rate_end, &rp);
-        moment = roll.moment;
-        st.rolling_plastic = roll.plastic;
-        friction += roll.dissipation;
-        energy += roll.energy;
-        if !roll.plastic {
-            damping_power += rp.damping * rate_end.norm_squared();
+    if let Some(r) = extras.rolling {
+        r.plastic = false;
+        if p.rolling_shape > 0.0 {
+            let d_n = if p.rolling_damping { normal.damping } else { 0.0 };
+            let rp = RollingParams::new(p.rolling_shape, 2.0 * k.r_star, p.rolling_stiffness, d_n, limit_force, p.rolling_limit);
+            let w = k.omega_rel * dt;
+            let dphi_r = w - n * n.dot(&w); // (4.9): twisting is not resisted
+            let rate_end = k.omega_rel_end - n * n.dot(&k.omega_rel_end);
+            let roll = laws::rolling_moment(&mut r.spring, &n, &dphi_r, &rate_end, &rp);
+            moment = roll.moment;
+            r.plastic = roll.plastic;
+            friction += roll.dissipation;
+            energy += roll.energy;
+            if !roll.plastic {
+                damping_power += rp.damping * rate_end.norm_squared();
+            }
         }
+        r.moment = moment;
+    } else {
+        debug_assert!(p.rolling_shape == 0.0, "rolling resistance without a rolling history");
     }
     st.touching = true;
     st.sliding = tan.sliding;
-    if implicit_dashpot {
-        st.normal = n;
-        st.damping_coefficient = normal.damping;
+    if implicit_dashpot && let Some(d) = extras.dashpot {
+        d.normal = n;
+        d.damping_coefficient = normal.damping;
     }
     st.normal_force = normal.force;
     st.tangential_force = tan.force;
-    st.rolling_moment = moment;
     ContactResponse { force: tan.force - n * normal.force, tangential: tan.force, moment, energy, friction, damping: damping_power * dt }
 }

@@ -428,6 +428,12 @@ impl PairTable {
         Self { count, entries }
     }
 
+    /// Whether any pair of materials has rolling resistance (then the contacts keep rolling
+    /// histories).
+    pub fn any_rolling(&self) -> bool {
+        self.entries.iter().any(|e| e.as_ref().is_ok_and(|p| p.rolling_shape > 0.0))
+    }
+
     /// Parameters of the pair (a, b). Only called for pairs [`PairTable::check`] accepted.
     #[inline]
     pub fn get(&self, a: u16, b: u16) -> &PairParams {

@@ -33,7 +33,7 @@ use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
 use super::bonds::{BondLoad, BrokenBond, evaluate_bond};
-use super::contact::{ContactKinematics, ContactState, PairContact, WallContact, evaluate};
+use super::contact::{ContactKinematics, ContactState, DashpotHistory, Extras, PairContact, RollingHistory, WallContact, evaluate};
 use super::material::{Material, MaterialError, PairTable};
 use super::neighbor::CellGrid;
 use super::particles::{Motion, Particles, pair_effective_mass};
@@ -526,7 +526,7 @@ struct View<'a> {
 
 /// One grain pair: geometry, the laws, and what each side receives. `None` if apart.
 #[inline(always)]
-fn eval_pair(view: View, table: &PairTable, c: &mut PairContact, dt: f64) -> Option<(PairOut, ContactSums)> {
+fn eval_pair(view: View, table: &PairTable, c: &mut PairContact, extras: Extras, dt: f64) -> Option<(PairOut, ContactSums)> {
     let (i, j) = (c.i as usize, c.j as usize);
     let d = view.image.min_image(view.x[j] - view.x[i]);
     let (ri, rj) = (view.r[i], view.r[j]);
@@ -535,6 +535,12 @@ fn eval_pair(view: View, table: &PairTable, c: &mut PairContact, dt: f64) -> Opt
     if dist2 >= sum * sum {
         if c.state.touching {
             c.state.release();
+            if let Some(r) = extras.rolling {
+                *r = RollingHistory::default();
+            }
+            if let Some(d) = extras.dashpot {
+                *d = DashpotHistory::default();
+            }
         }
         return None;
     }
@@ -558,7 +564,7 @@ fn eval_pair(view: View, table: &PairTable, c: &mut PairContact, dt: f64) -> Opt
         omega_rel_end: view.w_end[i] - view.w_end[j],
     };
     let p = table.get(view.mat[i], view.mat[j]);
-    let resp = evaluate(p, &k, &mut c.state, dt, view.implicit);
+    let resp = evaluate(p, &k, &mut c.state, extras, dt, view.implicit);
     let arm = n.cross(&resp.tangential);
     let out = PairOut { force_i: resp.force, torque_i: arm * bi + resp.moment, torque_j: arm * bj - resp.moment, friction: resp.friction };
     let deepest = Deepest { fraction: delta / ri.min(rj), overlap: delta, grain: c.i, partner: c.j, wall: false };
@@ -581,7 +587,7 @@ fn eval_wall(
     let hit = colliders.query(k, &view.x[a], view.r[a], 0.0).filter(|h| h.overlap > 0.0);
     let Some(hit) = hit else {
         if c.state.touching {
-            c.state.release();
+            c.release();
         }
         return None;
     };
@@ -599,7 +605,8 @@ fn eval_wall(
         omega_rel: view.w[a],
         omega_rel_end: view.w_end[a],
     };
-    let resp = evaluate(table.get(view.mat[a], wall.material), &kin, &mut c.state, dt, view.implicit);
+    let extras = Extras { rolling: Some(&mut c.rolling), dashpot: Some(&mut c.dashpot) };
+    let resp = evaluate(table.get(view.mat[a], wall.material), &kin, &mut c.state, extras, dt, view.implicit);
     let out = JOut { force: resp.force, torque: n.cross(&resp.tangential) * b + resp.moment, friction: resp.friction };
     let deepest = Deepest { fraction: hit.overlap / view.r[a], overlap: hit.overlap, grain: c.grain, partner: c.wall as u32, wall: true };
     Some((out, ContactSums { elastic: resp.energy, friction: resp.friction, damping: resp.damping, deepest }))
@@ -737,17 +744,17 @@ struct DashpotStage {
 fn implicit_dashpot_stage(st: &mut SimState, rows: &mut Vec<DashpotRow>, dt: f64) -> DashpotStage {
     let p = &mut st.particles;
     rows.clear();
-    let mut add = |i: u32, j: u32, contact: u32, s: &ContactState, wall_velocity: Vector3<f64>| {
-        if s.touching && s.damping_coefficient > 0.0 {
-            let h_damping = dt * s.damping_coefficient;
-            let inv = |k: u32| p.motion[k as usize].inverse_mass_along(p.mass[k as usize], &s.normal);
+    let mut add = |i: u32, j: u32, contact: u32, s: &ContactState, d: &DashpotHistory, wall_velocity: Vector3<f64>| {
+        if s.touching && d.damping_coefficient > 0.0 {
+            let h_damping = dt * d.damping_coefficient;
+            let inv = |k: u32| p.motion[k as usize].inverse_mass_along(p.mass[k as usize], &d.normal);
             let (inv_i, inv_j) = (inv(i), if j == WALL_PARTNER { 0.0 } else { inv(j) });
             let along = |k: u32| k != WALL_PARTNER && p.motion[k as usize].along().is_some();
             rows.push(DashpotRow {
                 i,
                 j,
                 contact,
-                n: s.normal,
+                n: d.normal,
                 wall_velocity,
                 inv_i,
                 inv_j,
@@ -756,15 +763,15 @@ fn implicit_dashpot_stage(st: &mut SimState, rows: &mut Vec<DashpotRow>, dt: f64
                 gain: 1.0 / (1.0 + h_damping * (inv_i + inv_j)),
                 floor: -dt * s.normal_force,
                 impulse: 0.0,
-                warm: dt * s.damper_force,
+                warm: dt * d.damper_force,
             });
         }
     };
-    for (k, c) in st.pairs.iter().enumerate() {
-        add(c.i, c.j, k as u32, &c.state, Vector3::zeros());
+    for ((k, c), d) in st.pairs.iter().enumerate().zip(&st.pair_dashpot) {
+        add(c.i, c.j, k as u32, &c.state, d, Vector3::zeros());
     }
     for (k, c) in st.wall_contacts.iter().enumerate() {
-        add(c.grain, WALL_PARTNER, k as u32, &c.state, st.walls[c.wall as usize].velocity);
+        add(c.grain, WALL_PARTNER, k as u32, &c.state, &c.dashpot, st.walls[c.wall as usize].velocity);
     }
     let Particles { velocity: v, motion, mass, force, .. } = p;
     let (motion, mass) = (&*motion, &*mass);
@@ -834,8 +841,13 @@ fn implicit_dashpot_stage(st: &mut SimState, rows: &mut Vec<DashpotRow>, dt: f64
     for r in rows.iter() {
         let f = r.impulse / dt;
         let (i, j) = (r.i as usize, r.j as usize);
-        let s = if r.j == WALL_PARTNER { &mut st.wall_contacts[r.contact as usize].state } else { &mut st.pairs[r.contact as usize].state };
-        s.damper_force = f;
+        let (s, d) = if r.j == WALL_PARTNER {
+            let c = &mut st.wall_contacts[r.contact as usize];
+            (&mut c.state, &mut c.dashpot)
+        } else {
+            (&mut st.pairs[r.contact as usize].state, &mut st.pair_dashpot[r.contact as usize])
+        };
+        d.damper_force = f;
         s.normal_force = (s.normal_force + f).max(0.0);
         // What the drives take (their reactions): the whole force, or its part along the axis.
         let driven = |k: usize| motion[k].along().map_or(r.n, |a| r.n - a.across(r.n));
@@ -1426,8 +1438,13 @@ impl Simulation {
         for &(i, j) in &candidates {
             pair_law(&ws.table, st, i as usize, j as usize)?;
         }
-        carry_pairs_over(&mut st.pairs, &candidates);
+        // The search reserves 8 pairs a grain; ~5 are found. Returned before the carry-over
+        // grows the pair list, so the two do not peak together.
+        candidates.shrink_to_fit();
+        fit_histories(st, &ws.table);
+        carry_pairs_over(st, &candidates);
         drop(candidates);
+        let p = &st.particles;
         let old = std::mem::take(&mut st.wall_contacts);
         let mut o = old.iter().peekable();
         let mut walls = Vec::new();
@@ -1441,11 +1458,16 @@ impl Simulation {
                 while o.peek().is_some_and(|c| (c.grain, c.wall) < key) {
                     o.next();
                 }
-                let state = match o.peek() {
-                    Some(c) if (c.grain, c.wall) == key => c.state,
-                    _ => ContactState::default(),
-                };
-                walls.push(WallContact { grain: key.0, wall: key.1, state });
+                walls.push(match o.peek() {
+                    Some(c) if (c.grain, c.wall) == key => **c,
+                    _ => WallContact {
+                        grain: key.0,
+                        wall: key.1,
+                        state: ContactState::default(),
+                        rolling: RollingHistory::default(),
+                        dashpot: DashpotHistory::default(),
+                    },
+                });
             }
         }
         st.wall_contacts = walls;
@@ -1466,6 +1488,7 @@ impl Simulation {
         let extra = self.bond_membrane_and_external_loads(kick);
         let st = &mut self.state;
         let ws = &mut self.ws;
+        fit_histories(st, &ws.table);
         let g = st.gravity;
         let gamma = st.background_damping;
         let Particles { position, velocity, angular_velocity, radius, mass, inertia, material, force, torque, dissipated, motion, .. } =
@@ -1497,6 +1520,9 @@ impl Simulation {
             };
             let (table, walls, colliders) = (&ws.table, &st.walls, &ws.colliders);
             let pairs = DisjointSlices::new(&mut st.pairs);
+            let (has_rolling, has_dashpot) = (!st.pair_rolling.is_empty(), !st.pair_dashpot.is_empty());
+            let pair_rolling = DisjointSlices::new(&mut st.pair_rolling);
+            let pair_dashpot = DisjointSlices::new(&mut st.pair_dashpot);
             let j_out = DisjointSlices::new(&mut ws.j_out);
             let wall_contacts = DisjointSlices::new(&mut st.wall_contacts);
             let wall_out = DisjointSlices::new(&mut ws.wall_out);
@@ -1510,14 +1536,25 @@ impl Simulation {
                 // SAFETY: each task gets one particle chunk, chunks are disjoint, and the pairs
                 // and wall contacts are sorted by their first grain, so the ranges are too.
                 let (cs, wcs, wouts) = unsafe { (pairs.range(k0, k1), wall_contacts.range(w0, w1), wall_out.range(w0, w1)) };
-                for a in 0..f.len() {
-                    f[a] = g * mass[p0 + a] + extra_f[p0 + a];
-                    t[a] = extra_t[p0 + a];
+                // SAFETY: the histories beside the pairs are as long as the pairs (or empty).
+                let rolling = if has_rolling { unsafe { pair_rolling.range(k0, k1) } } else { &mut [] };
+                let dashpot = if has_dashpot { unsafe { pair_dashpot.range(k0, k1) } } else { &mut [] };
+                if extra_f.is_empty() {
+                    for a in 0..f.len() {
+                        f[a] = g * mass[p0 + a];
+                        t[a] = Vector3::zeros();
+                    }
+                } else {
+                    for a in 0..f.len() {
+                        f[a] = g * mass[p0 + a] + extra_f[p0 + a];
+                        t[a] = extra_t[p0 + a];
+                    }
                 }
                 let mut local = ContactSums::default();
                 for (k, pc) in cs.iter_mut().enumerate() {
                     let (i, j) = (pc.i as usize - p0, pc.j as usize);
-                    let out = eval_pair(view, table, pc, dt);
+                    let extras = Extras { rolling: rolling.get_mut(k), dashpot: dashpot.get_mut(k) };
+                    let out = eval_pair(view, table, pc, extras, dt);
                     if let Some((o, s)) = &out {
                         f[i] += o.force_i;
                         t[i] += o.torque_i;
@@ -1711,11 +1748,18 @@ impl Simulation {
         let st = &mut self.state;
         let ws = &mut self.ws;
         let n = st.particles.len();
+        let mut out = ExtraLoads::default();
+        if st.bonds.bonds.is_empty() && st.membranes.is_empty() && st.loads.is_empty() {
+            // Nothing to add: no per-grain arrays to clear every step (nor to hold: 48 B per
+            // grain), and the force pass starts from gravity alone.
+            ws.extra_f = vec![];
+            ws.extra_t = vec![];
+            return out;
+        }
         ws.extra_f.clear();
         ws.extra_f.resize(n, Vector3::zeros());
         ws.extra_t.clear();
         ws.extra_t.resize(n, Vector3::zeros());
-        let mut out = ExtraLoads::default();
         if let Some(params) = st.bonds.params
             && !st.bonds.bonds.is_empty()
         {
@@ -1935,37 +1979,82 @@ fn domain_of(st: &SimState) -> (Vector3<f64>, Vector3<f64>) {
     (lo, hi)
 }
 
-/// Replaces the candidate list `pairs` (sorted by (i, j)) by `keys` (sorted, unique),
-/// carrying the state of every pair in both over and opening the new ones, in place: the
-/// pairs that left are dropped in one forward pass, then the list is spread to its new length
-/// backwards (each kept pair moves to a higher or equal index, so none is overwritten before
-/// it is read). Holding the old and the new list at once, as a merge into a new vector does,
-/// would double the largest allocation of the step at every rebuild (issue #15's memory).
-fn carry_pairs_over(pairs: &mut Vec<PairContact>, keys: &[(u32, u32)]) {
+/// Replaces the candidate list `st.pairs` (sorted by (i, j)) by `keys` (sorted, unique),
+/// carrying the state of every pair in both over (with its rolling and dashpot histories, where
+/// kept) and opening the new ones, in place: the pairs that left are dropped in one forward
+/// pass, then the list is spread to its new length backwards (each kept pair moves to a higher
+/// or equal index, so none is overwritten before it is read). Holding the old and the new list
+/// at once, as a merge into a new vector does, would double the largest allocation of the step
+/// at every rebuild (issue #15's memory).
+fn carry_pairs_over(st: &mut SimState, keys: &[(u32, u32)]) {
+    let SimState { pairs, pair_rolling: rolling, pair_dashpot: dashpot, .. } = st;
+    let (has_rolling, has_dashpot) = (!rolling.is_empty(), !dashpot.is_empty());
     let mut k = 0;
-    pairs.retain(|c| {
+    let mut kept = 0;
+    for r in 0..pairs.len() {
+        let c = pairs[r];
         while k < keys.len() && keys[k] < (c.i, c.j) {
             k += 1;
         }
-        k < keys.len() && keys[k] == (c.i, c.j)
-    });
-    let mut s = pairs.len();
-    if keys.len() > pairs.capacity() {
-        // Some headroom, so the list's slow growth during a test does not reallocate it
-        // (and hold two copies for a moment) at every rebuild.
-        pairs.reserve_exact(keys.len() + keys.len() / 32 - pairs.len());
+        if k < keys.len() && keys[k] == (c.i, c.j) {
+            pairs[kept] = c;
+            if has_rolling {
+                rolling[kept] = rolling[r];
+            }
+            if has_dashpot {
+                dashpot[kept] = dashpot[r];
+            }
+            kept += 1;
+        }
     }
+    let grow = |v: usize, cap: usize| if keys.len() > cap { keys.len() + keys.len() / 32 - v } else { 0 };
+    // Some headroom, so the list's slow growth during a test does not reallocate it (and hold
+    // two copies for a moment) at every rebuild.
+    pairs.truncate(kept);
+    pairs.reserve_exact(grow(kept, pairs.capacity()));
     pairs.resize(keys.len(), PairContact { i: 0, j: 0, state: ContactState::default() });
+    if has_rolling {
+        rolling.truncate(kept);
+        rolling.reserve_exact(grow(kept, rolling.capacity()));
+        rolling.resize(keys.len(), RollingHistory::default());
+    }
+    if has_dashpot {
+        dashpot.truncate(kept);
+        dashpot.reserve_exact(grow(kept, dashpot.capacity()));
+        dashpot.resize(keys.len(), DashpotHistory::default());
+    }
+    let mut s = kept;
     for (slot, &(i, j)) in keys.iter().enumerate().rev() {
-        let state = if s > 0 && (pairs[s - 1].i, pairs[s - 1].j) == (i, j) {
+        let carried = s > 0 && (pairs[s - 1].i, pairs[s - 1].j) == (i, j);
+        if carried {
             s -= 1;
-            pairs[s].state
-        } else {
-            ContactState::default()
-        };
-        pairs[slot] = PairContact { i, j, state };
+        }
+        pairs[slot] = PairContact { i, j, state: if carried { pairs[s].state } else { ContactState::default() } };
+        if has_rolling {
+            rolling[slot] = if carried { rolling[s] } else { RollingHistory::default() };
+        }
+        if has_dashpot {
+            dashpot[slot] = if carried { dashpot[s] } else { DashpotHistory::default() };
+        }
     }
     debug_assert_eq!(s, 0);
+}
+
+/// Keeps the optional histories beside the pairs where the scene needs them: one per pair
+/// with rolling resistance in `table`, or implicit dashpots; none otherwise. A history that
+/// starts here starts at rest, as a new contact's does.
+fn fit_histories(st: &mut SimState, table: &PairTable) {
+    let n = st.pairs.len();
+    if table.any_rolling() {
+        st.pair_rolling.resize(n, RollingHistory::default());
+    } else if !st.pair_rolling.is_empty() {
+        st.pair_rolling = vec![];
+    }
+    if st.normal_dashpot == DashpotScheme::Implicit {
+        st.pair_dashpot.resize(n, DashpotHistory::default());
+    } else if !st.pair_dashpot.is_empty() {
+        st.pair_dashpot = vec![];
+    }
 }
 
 /// The CSR indices of the candidate lists `st.pairs` (sorted by i) and `st.wall_contacts`
@@ -2118,6 +2207,11 @@ pub fn validate_state(st: &SimState) -> Result<(), SimError> {
             return bad(format!("particle {i}: material index {} out of range", p.material[i]));
         }
     }
+    for (name, len) in [("pair_rolling", st.pair_rolling.len()), ("pair_dashpot", st.pair_dashpot.len())] {
+        if len != 0 && len != st.pairs.len() {
+            return bad(format!("{name} has {len} entries for {} pairs (one per pair, or none)", st.pairs.len()));
+        }
+    }
     for (k, probe) in st.probes.iter().enumerate() {
         let partner_ok = match probe.wall {
             Some(w) => (w as usize) < st.walls.len(),
@@ -2236,10 +2330,22 @@ mod tests {
                     })
                     .collect();
                 let new = keys(&mut rng, 30, keep_new);
-                let mut pairs = old.clone();
-                carry_pairs_over(&mut pairs, &new);
+                let mut st = SimState::new(vec![], 1e-6, 0.0, 1);
+                st.pairs = old.clone();
+                // Each pair's histories beside it carry its mark: they must move with it.
+                st.pair_rolling =
+                    old.iter().map(|c| RollingHistory { spring: Vector3::x() * c.state.normal_force, ..Default::default() }).collect();
+                st.pair_dashpot = old.iter().map(|c| DashpotHistory { damper_force: c.state.normal_force, ..Default::default() }).collect();
+                carry_pairs_over(&mut st, &new);
                 let expected = merged(&old, &new);
-                assert_eq!(pairs, expected, "keep {keep_old} → {keep_new}");
+                assert_eq!(st.pairs, expected, "keep {keep_old} → {keep_new}");
+                // Histories kept for no pair are not made up (the next force pass fits them).
+                let kept = if old.is_empty() { 0 } else { expected.len() };
+                assert_eq!((st.pair_rolling.len(), st.pair_dashpot.len()), (kept, kept));
+                for (k, c) in expected.iter().enumerate().take(kept) {
+                    assert_eq!(st.pair_rolling[k].spring.x, c.state.normal_force, "pair {k}'s rolling history");
+                    assert_eq!(st.pair_dashpot[k].damper_force, c.state.normal_force, "pair {k}'s dashpot record");
+                }
                 carried += expected.iter().filter(|c| c.state.touching).count();
                 opened += expected.iter().filter(|c| !c.state.touching).count();
             }

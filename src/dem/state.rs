@@ -6,7 +6,7 @@ use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 
 use super::bonds::BondSet;
-use super::contact::{PairContact, WallContact};
+use super::contact::{DashpotHistory, PairContact, RollingHistory, WallContact};
 use super::material::{Material, PairTable};
 use super::membrane::Membrane;
 use super::particles::Particles;
@@ -93,6 +93,14 @@ pub struct SimState {
     pub walls: Vec<Wall>,
     /// Candidate grain pairs with their histories, sorted by (i, j).
     pub pairs: Vec<PairContact>,
+    /// The rolling histories of `pairs`, one per pair where a material pair has rolling
+    /// resistance, else empty.
+    #[serde(default)]
+    pub pair_rolling: Vec<RollingHistory>,
+    /// The implicit dashpots' records of `pairs`, one per pair under
+    /// [`DashpotScheme::Implicit`], else empty.
+    #[serde(default)]
+    pub pair_dashpot: Vec<DashpotHistory>,
     /// Candidate grain–wall pairs with their histories, sorted by (grain, wall).
     pub wall_contacts: Vec<WallContact>,
     pub energy: EnergyLedger,
@@ -319,6 +327,8 @@ impl SimState {
             particles: Particles::default(),
             walls: vec![],
             pairs: vec![],
+            pair_rolling: vec![],
+            pair_dashpot: vec![],
             wall_contacts: vec![],
             energy: EnergyLedger::default(),
             rng: Rng::new(seed),
@@ -337,8 +347,19 @@ impl SimState {
 
     /// The candidate entry of the grain pair (i, j), in either order.
     pub fn pair(&self, i: usize, j: usize) -> Option<&PairContact> {
+        self.pair_index(i, j).map(|k| &self.pairs[k])
+    }
+
+    /// Where the grain pair (i, j), in either order, sits in `pairs`.
+    pub fn pair_index(&self, i: usize, j: usize) -> Option<usize> {
         let key = (i.min(j) as u32, i.max(j) as u32);
-        self.pairs.binary_search_by_key(&key, |c| (c.i, c.j)).ok().map(|k| &self.pairs[k])
+        self.pairs.binary_search_by_key(&key, |c| (c.i, c.j)).ok()
+    }
+
+    /// The rolling history of pair `k` of `pairs` (at rest where the scene has no rolling
+    /// resistance).
+    pub fn pair_rolling(&self, k: usize) -> RollingHistory {
+        self.pair_rolling.get(k).copied().unwrap_or_default()
     }
 
     /// The candidate entry of grain `grain` against wall `wall`.

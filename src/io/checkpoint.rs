@@ -23,8 +23,9 @@ use crate::lab::experiment::{Experiment, Measurement};
 /// The checkpoint's file name in a run folder.
 pub const CHECKPOINT_FILE: &str = "checkpoint.json";
 
-/// The format of [`Checkpoint`]; a checkpoint of another format is refused.
-pub const CHECKPOINT_FORMAT: u32 = 1;
+/// The format of [`Checkpoint`]; a checkpoint of another format is refused. 2 (2026-12-24):
+/// the contacts' rolling and implicit-dashpot histories moved out of `ContactState`.
+pub const CHECKPOINT_FORMAT: u32 = 2;
 
 /// How far one output stream (a CSV file) had been written: its file name in the run folder
 /// and its length in bytes (flushed and synced when the checkpoint was taken).

@@ -321,6 +321,9 @@ pub fn frame_state(template: &SimState, frame: &AtomFrame, pairs: Option<(&Path,
     let mut st = template.clone();
     st.particles = Default::default();
     st.pairs.clear();
+    // The dumps carry no rolling or dashpot histories: the next step starts them at rest.
+    st.pair_rolling.clear();
+    st.pair_dashpot.clear();
     st.wall_contacts.clear();
     st.probes.clear();
     st.step = frame.step;
@@ -385,7 +388,6 @@ pub fn frame_state(template: &SimState, frame: &AtomFrame, pairs: Option<(&Path,
             if dist >= p.radius[i] + p.radius[j] {
                 continue; // within the neighbour cutoff, not touching: no force
             }
-            let n = d / dist;
             let tangential = row.tangential * sign;
             let (a, b) = (p.material[i], p.material[j]);
             table.check(a, b).map_err(|e| e.to_string())?;
@@ -400,8 +402,6 @@ pub fn frame_state(template: &SimState, frame: &AtomFrame, pairs: Option<(&Path,
                 tangential_spring: if k_t > 0.0 { -tangential / k_t } else { Vector3::zeros() },
                 normal_force: row.normal,
                 tangential_force: tangential,
-                normal: n,
-                ..Default::default()
             };
             st.pairs.push(PairContact { i: i as u32, j: j as u32, state });
         }
@@ -542,7 +542,6 @@ ITEM: ENTRIES c_id[1] c_id[2] c_f[1] c_f[2] c_f[3] c_f[4] c_f[5]\n2 1 1.9e-3 1 0
         // LAMMPS' fs is on atom id1 = 2 (index 1): on index 0 it is the opposite.
         assert_eq!(c.state.tangential_force, Vector3::new(0.0, -0.25, 0.0));
         assert_eq!(c.state.normal_force, 1.0);
-        assert!((c.state.normal - Vector3::x()).norm() < 1e-15);
     }
 
     #[test]

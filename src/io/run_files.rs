@@ -73,11 +73,69 @@ pub fn read_state(path: &Path) -> Result<SimState, String> {
 /// A saved state's text parsed and validated ([`read_state`] without the file); the error
 /// says which of the two failed.
 pub fn parse_state(text: &str) -> Result<SimState, String> {
-    let state: SimState = serde_json::from_str(text).map_err(|e| format!("not a shearlab state: {e}"))?;
+    let state: SimState = if text.contains("\"rolling_spring\"") {
+        let mut value: serde_json::Value = serde_json::from_str(text).map_err(|e| format!("not a shearlab state: {e}"))?;
+        lift_legacy_histories(&mut value);
+        serde_json::from_value(value).map_err(|e| format!("not a shearlab state: {e}"))?
+    } else {
+        serde_json::from_str(text).map_err(|e| format!("not a shearlab state: {e}"))?
+    };
     // A state that parses may still be one no analysis can read (issue #16: a radius array one
     // short panicked `homogenise` and `band`).
     crate::dem::sim::validate_state(&state).map_err(|e| format!("not a valid state: {e}"))?;
     Ok(state)
+}
+
+/// States saved before 2026-12-24 kept every contact's rolling spring and implicit-dashpot
+/// record inside its `state`; they now sit beside the pairs (`pair_rolling`, `pair_dashpot`)
+/// and in each wall contact's `rolling` and `dashpot`. Moves them there, so an old run folder's
+/// couple stresses (rolling moments) and dashpot forces read as they were written. Histories
+/// that are zero for every pair (a scene without rolling resistance or implicit dashpots) are
+/// dropped, as the engine keeps none.
+fn lift_legacy_histories(value: &mut serde_json::Value) {
+    use serde_json::{Value, json};
+    let take = |state: &mut Value, key: &str| state.as_object_mut().and_then(|o| o.remove(key)).unwrap_or(Value::Null);
+    let zero = json!([0.0, 0.0, 0.0]);
+    let mut lift = |state: &mut Value| {
+        let rolling = json!({
+            "plastic": take(state, "rolling_plastic").as_bool().unwrap_or(false),
+            "spring": Some(take(state, "rolling_spring")).filter(|v| !v.is_null()).unwrap_or(zero.clone()),
+            "moment": Some(take(state, "rolling_moment")).filter(|v| !v.is_null()).unwrap_or(zero.clone()),
+        });
+        let dashpot = json!({
+            "normal": Some(take(state, "normal")).filter(|v| !v.is_null()).unwrap_or(zero.clone()),
+            "damping_coefficient": take(state, "damping_coefficient").as_f64().unwrap_or(0.0),
+            "damper_force": take(state, "damper_force").as_f64().unwrap_or(0.0),
+        });
+        (rolling, dashpot)
+    };
+    let at_rest = |h: &Value| h.as_object().is_some_and(|o| o.values().all(|v| v == &json!(false) || v == &json!(0.0) || v == &zero));
+    let Some(root) = value.as_object_mut() else { return };
+    if let Some(Value::Array(walls)) = root.get_mut("wall_contacts") {
+        for w in walls.iter_mut() {
+            if let Some(state) = w.get_mut("state") {
+                let (rolling, dashpot) = lift(state);
+                w["rolling"] = rolling;
+                w["dashpot"] = dashpot;
+            }
+        }
+    }
+    let (mut rolling, mut dashpot) = (vec![], vec![]);
+    if let Some(Value::Array(pairs)) = root.get_mut("pairs") {
+        for c in pairs.iter_mut() {
+            if let Some(state) = c.get_mut("state") {
+                let (r, d) = lift(state);
+                rolling.push(r);
+                dashpot.push(d);
+            }
+        }
+    }
+    if !rolling.iter().all(at_rest) {
+        root.insert("pair_rolling".into(), Value::Array(rolling));
+    }
+    if !dashpot.iter().all(at_rest) {
+        root.insert("pair_dashpot".into(), Value::Array(dashpot));
+    }
 }
 
 /// Files a run writes into its folder under fixed names, besides those its `summary.json`
@@ -520,16 +578,17 @@ impl RunOutputs {
             // The scene's traces are the state's probes, in order.
             for (k, probe) in st.probes.iter().enumerate().take(self.contact_rows.len()) {
                 let a = probe.i as usize;
-                let (overlap, s, partner) = match probe.wall {
+                let (overlap, (s, roll), partner) = match probe.wall {
                     None => {
                         let b = probe.j as usize;
                         let overlap = p.radius[a] + p.radius[b] - (p.position[b] - p.position[a]).norm();
-                        (overlap, st.pair(a, b).map(|c| c.state).unwrap_or_default(), b.to_string())
+                        let histories = st.pair_index(a, b).map(|k| (st.pairs[k].state, st.pair_rolling(k))).unwrap_or_default();
+                        (overlap, histories, b.to_string())
                     }
                     Some(w) => {
                         let w = w as usize;
-                        let state = st.wall_contact(a, w).map(|c| c.state).unwrap_or_default();
-                        (sim.wall_overlap(a, w), state, format!("wall:{}", st.walls[w].name))
+                        let histories = st.wall_contact(a, w).map(|c| (c.state, c.rolling)).unwrap_or_default();
+                        (sim.wall_overlap(a, w), histories, format!("wall:{}", st.walls[w].name))
                     }
                 };
                 let row = [
@@ -539,13 +598,13 @@ impl RunOutputs {
                     s.tangential_force.norm(),
                     probe.tangential_displacement.norm(),
                     s.tangential_spring.norm(),
-                    s.rolling_moment.norm(),
+                    roll.moment.norm(),
                     probe.rolling_angle.norm(),
-                    s.rolling_spring.norm(),
+                    roll.spring.norm(),
                 ];
                 let mut fields = vec![row[0].to_string(), k.to_string(), a.to_string(), partner];
                 fields.extend(row[1..].iter().map(f64::to_string));
-                fields.extend([u8::from(s.sliding).to_string(), u8::from(s.rolling_plastic).to_string()]);
+                fields.extend([u8::from(s.sliding).to_string(), u8::from(roll.plastic).to_string()]);
                 out.record(&fields)?;
                 self.contact_rows[k].push(row);
             }
@@ -650,5 +709,68 @@ impl RunOutputs {
             }
         }
         Ok(summary)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::dem::Material;
+    use crate::dem::contact::{ContactState, DashpotHistory, PairContact, RollingHistory, WallContact};
+
+    /// A state with one pair and one wall contact, each with a rolling history.
+    fn rolling_state() -> SimState {
+        let mut st = SimState::new(vec![Material::elastic("g", 2500.0, 1e8, 0.3)], 1e-7, 0.0, 1);
+        st.walls = crate::prep::packing::box_of_walls(1e-2, 0);
+        st.particles.push(Vector3::new(1e-3, 1e-3, 1e-3), 1e-3, 2500.0, 0);
+        st.particles.push(Vector3::new(3e-3, 1e-3, 1e-3), 1e-3, 2500.0, 0);
+        let state = ContactState { touching: true, normal_force: 2.0, ..Default::default() };
+        st.pairs = vec![PairContact { i: 0, j: 1, state }];
+        let rolling = RollingHistory { plastic: true, spring: Vector3::new(1e-3, 2e-3, 3e-3), moment: Vector3::new(4.0, 5.0, 6.0) };
+        st.pair_rolling = vec![rolling];
+        let dashpot = DashpotHistory { normal: Vector3::x(), damping_coefficient: 0.5, damper_force: -0.25 };
+        st.wall_contacts = vec![WallContact { grain: 0, wall: 0, state, rolling, dashpot }];
+        st
+    }
+
+    /// `st` as a state file written before the histories moved: every contact's rolling and
+    /// dashpot fields inside its `state`.
+    fn legacy_text(st: &SimState) -> String {
+        let mut v = serde_json::to_value(st).unwrap();
+        let into_state = |state: &mut serde_json::Value, r: &RollingHistory, d: &DashpotHistory| {
+            state["rolling_plastic"] = r.plastic.into();
+            state["rolling_spring"] = serde_json::to_value(r.spring).unwrap();
+            state["rolling_moment"] = serde_json::to_value(r.moment).unwrap();
+            state["normal"] = serde_json::to_value(d.normal).unwrap();
+            state["damping_coefficient"] = d.damping_coefficient.into();
+            state["damper_force"] = d.damper_force.into();
+        };
+        for k in 0..st.pairs.len() {
+            into_state(&mut v["pairs"][k]["state"], &st.pair_rolling(k), &st.pair_dashpot.get(k).copied().unwrap_or_default());
+        }
+        for (k, c) in st.wall_contacts.iter().enumerate() {
+            into_state(&mut v["wall_contacts"][k]["state"], &c.rolling, &c.dashpot);
+            let w = v["wall_contacts"][k].as_object_mut().unwrap();
+            w.remove("rolling");
+            w.remove("dashpot");
+        }
+        let root = v.as_object_mut().unwrap();
+        root.remove("pair_rolling");
+        root.remove("pair_dashpot");
+        serde_json::to_string(&v).unwrap()
+    }
+
+    #[test]
+    fn a_state_saved_with_the_histories_inside_each_contact_reads_as_it_was_written() {
+        let st = rolling_state();
+        let legacy = legacy_text(&st);
+        assert!(legacy.contains("\"rolling_spring\"") && !legacy.contains("\"pair_rolling\""));
+        let read = parse_state(&legacy).unwrap();
+        assert_eq!(read.pair_rolling, st.pair_rolling, "the pair's rolling history");
+        assert!(read.pair_dashpot.is_empty(), "a dashpot record at rest for every pair is not kept");
+        assert_eq!(read.wall_contacts, st.wall_contacts, "the wall contact's histories");
+        assert_eq!(read.pairs, st.pairs);
+        // Today's layout reads directly, to the same state.
+        assert_eq!(parse_state(&serde_json::to_string(&st).unwrap()).unwrap().pair_rolling, st.pair_rolling);
     }
 }

@@ -656,11 +656,11 @@ impl Experiment {
             } else {
                 0.0
             };
-            f += sign * c.state.damper_force * c.state.normal.z;
+            f += sign * c.dashpot.damper_force * c.dashpot.normal.z;
         }
-        for c in st.pairs.iter().filter(|c| c.state.touching && c.state.damper_force != 0.0) {
+        for (c, d) in st.pairs.iter().zip(&st.pair_dashpot).filter(|(c, d)| c.state.touching && d.damper_force != 0.0) {
             // The force on j is +damper n, on i −damper n.
-            f += (row[c.j as usize] - row[c.i as usize]) * c.state.damper_force * c.state.normal.z;
+            f += (row[c.j as usize] - row[c.i as usize]) * d.damper_force * d.normal.z;
         }
         0.5 * f
     }

@@ -85,7 +85,7 @@ fn spin_pair(c_s: f64, omega: f64, steps: usize) -> Vec<f64> {
     (0..steps)
         .map(|_| {
             sim.step().unwrap();
-            sim.state.pair(0, 1).unwrap().state.rolling_moment.norm()
+            sim.state.pair_rolling(sim.state.pair_index(0, 1).unwrap()).moment.norm()
         })
         .collect()
 }

@@ -330,7 +330,7 @@ fn lammps_rolls_the_peer_packing_as_shearlab_does() {
     let scene = elastic_scene(&dir, "peer_packing", ", rolling_shape: 0.5, linear_stiffness: 1000");
     let run = lammps_run(&lmp, &scene, &dir, 10, 1);
     let (mut sim, df, dx, f_max) = agree_step_by_step(scene.build(1).unwrap(), &run, 2, 1e-9);
-    let rolling = sim.state.pairs.iter().filter(|c| c.state.rolling_moment.norm() > 0.0).count();
+    let rolling = sim.state.pair_rolling.iter().filter(|r| r.moment.norm() > 0.0).count();
     assert!(rolling > 1000, "{rolling} contacts carry a rolling moment at step 2");
     let theirs = read_state(&state_file(&run, 2)).unwrap();
     let r_max = sim.state.particles.radius.iter().cloned().fold(0.0, f64::max);

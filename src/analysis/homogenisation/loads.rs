@@ -112,11 +112,12 @@ impl<'a> LoadContext<'a> {
             let n = d / dist;
             let delta = p.radius[i] + p.radius[j] - dist;
             let s = &c.state;
+            let moment = st.pair_rolling(k as usize).moment;
             // On i: −f_n n + f_t and the rolling moment m; on j the opposite (MODEL.md §2).
             let (force, couple, branch, partner) = if g == i {
-                (s.tangential_force - n * s.normal_force, s.rolling_moment, n * st.lever_arm.branch(p.radius[i], delta), j)
+                (s.tangential_force - n * s.normal_force, moment, n * st.lever_arm.branch(p.radius[i], delta), j)
             } else {
-                (n * s.normal_force - s.tangential_force, -s.rolling_moment, -n * st.lever_arm.branch(p.radius[j], delta), i)
+                (n * s.normal_force - s.tangential_force, -moment, -n * st.lever_arm.branch(p.radius[j], delta), i)
             };
             out.push(Interaction { partner: Partner::Contact(partner), force, branch, couple, bond_normal: None });
         }
@@ -132,7 +133,7 @@ impl<'a> LoadContext<'a> {
             let force = s.tangential_force - n * s.normal_force;
             // The branch the step's torque used (MODEL.md §2, `SimState::lever_arm`).
             let branch = n * st.lever_arm.wall_branch(p.radius[g], hit.overlap.max(0.0));
-            out.push(Interaction { partner: Partner::Wall(w), force, branch, couple: s.rolling_moment, bond_normal: None });
+            out.push(Interaction { partner: Partner::Wall(w), force, branch, couple: c.rolling.moment, bond_normal: None });
         }
         for &k in &self.index.bonds[g] {
             let k = k as usize;
