@@ -96,7 +96,7 @@ fn lift_legacy_histories(value: &mut serde_json::Value) {
     use serde_json::{Value, json};
     let take = |state: &mut Value, key: &str| state.as_object_mut().and_then(|o| o.remove(key)).unwrap_or(Value::Null);
     let zero = json!([0.0, 0.0, 0.0]);
-    let mut lift = |state: &mut Value| {
+    let lift = |state: &mut Value| {
         let rolling = json!({
             "plastic": take(state, "rolling_plastic").as_bool().unwrap_or(false),
             "spring": Some(take(state, "rolling_spring")).filter(|v| !v.is_null()).unwrap_or(zero.clone()),
