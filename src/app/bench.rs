@@ -126,7 +126,7 @@ pub fn run_state(initial: SimState, warm_up: u64, steps: u64, threads: &[usize],
         sim.run_steps(steps)?;
         let wall = start.elapsed().as_secs_f64();
         let contacts = sim.state.contact_count().0 as f64 * 2.0 / n as f64;
-        let timed = |estimate: &dyn Fn() -> ()| {
+        let timed = |estimate: &dyn Fn()| {
             estimates.then(|| {
                 let start = Instant::now();
                 estimate();
