@@ -85,12 +85,15 @@ pub struct WallContact {
 }
 
 impl WallContact {
+    /// A candidate of grain `grain` against wall `wall`, apart: no histories.
+    pub fn open(grain: u32, wall: u16) -> Self {
+        Self { grain, wall, state: ContactState::default(), rolling: RollingHistory::default(), dashpot: DashpotHistory::default() }
+    }
+
     /// Opens the contact: every history dropped.
     #[inline]
     pub fn release(&mut self) {
-        self.state.release();
-        self.rolling = RollingHistory::default();
-        self.dashpot = DashpotHistory::default();
+        *self = Self::open(self.grain, self.wall);
     }
 }
 

@@ -1441,7 +1441,8 @@ impl Simulation {
         // The search reserves 8 pairs a grain; ~5 are found. Returned before the carry-over
         // grows the pair list, so the two do not peak together.
         candidates.shrink_to_fit();
-        fit_histories(st, &ws.table);
+        // The histories beside the pairs move with them; `forces_and_kick` fits them to the
+        // scene's needs next.
         carry_pairs_over(st, &candidates);
         drop(candidates);
         let p = &st.particles;
@@ -1460,13 +1461,7 @@ impl Simulation {
                 }
                 walls.push(match o.peek() {
                     Some(c) if (c.grain, c.wall) == key => **c,
-                    _ => WallContact {
-                        grain: key.0,
-                        wall: key.1,
-                        state: ContactState::default(),
-                        rolling: RollingHistory::default(),
-                        dashpot: DashpotHistory::default(),
-                    },
+                    _ => WallContact::open(key.0, key.1),
                 });
             }
         }
@@ -2007,21 +2002,15 @@ fn carry_pairs_over(st: &mut SimState, keys: &[(u32, u32)]) {
             kept += 1;
         }
     }
-    let grow = |v: usize, cap: usize| if keys.len() > cap { keys.len() + keys.len() / 32 - v } else { 0 };
-    // Some headroom, so the list's slow growth during a test does not reallocate it (and hold
-    // two copies for a moment) at every rebuild.
     pairs.truncate(kept);
-    pairs.reserve_exact(grow(kept, pairs.capacity()));
-    pairs.resize(keys.len(), PairContact { i: 0, j: 0, state: ContactState::default() });
+    resize_with_headroom(pairs, keys.len(), PairContact { i: 0, j: 0, state: ContactState::default() });
     if has_rolling {
         rolling.truncate(kept);
-        rolling.reserve_exact(grow(kept, rolling.capacity()));
-        rolling.resize(keys.len(), RollingHistory::default());
+        resize_with_headroom(rolling, keys.len(), RollingHistory::default());
     }
     if has_dashpot {
         dashpot.truncate(kept);
-        dashpot.reserve_exact(grow(kept, dashpot.capacity()));
-        dashpot.resize(keys.len(), DashpotHistory::default());
+        resize_with_headroom(dashpot, keys.len(), DashpotHistory::default());
     }
     let mut s = kept;
     for (slot, &(i, j)) in keys.iter().enumerate().rev() {
@@ -2038,6 +2027,17 @@ fn carry_pairs_over(st: &mut SimState, keys: &[(u32, u32)]) {
         }
     }
     debug_assert_eq!(s, 0);
+}
+
+/// Resizes `v` to `len` with `fill`. Where that outgrows its allocation, the new one is `len`
+/// and 1/32 more, exactly: `resize` alone would round a large list's capacity up to twice what
+/// it needs (issue #15's memory), and a list that grows slowly during a test would otherwise
+/// reallocate, holding two copies for a moment, at every rebuild.
+fn resize_with_headroom<T: Clone>(v: &mut Vec<T>, len: usize, fill: T) {
+    if len > v.capacity() {
+        v.reserve_exact(len + len / 32 - v.len());
+    }
+    v.resize(len, fill);
 }
 
 /// Keeps the optional histories beside the pairs where the scene needs them: one per pair
@@ -2089,13 +2089,7 @@ fn index_lists(st: &SimState, ws: &mut Workspace) {
         }
     }));
     ws.j_out.clear();
-    let parked = ws.j_start[n] as usize;
-    if parked > ws.j_out.capacity() {
-        // Exact, with a little headroom: `resize` alone would round the capacity up to twice
-        // what a large list needs (56 B per parked pair, issue #15's memory).
-        ws.j_out.reserve_exact(parked + parked / 32);
-    }
-    ws.j_out.resize(parked, JOut::default());
+    resize_with_headroom(&mut ws.j_out, ws.j_start[n] as usize, JOut::default());
     ws.wall_start.clear();
     ws.wall_start.resize(n + 1, 0);
     for c in &st.wall_contacts {
