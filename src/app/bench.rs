@@ -168,6 +168,7 @@ pub fn run_state(initial: SimState, warm_up: u64, steps: u64, threads: &[usize],
                     force_seconds: s.force_seconds - before.force_seconds,
                     dashpot_seconds: s.dashpot_seconds - before.dashpot_seconds,
                     dashpot_sweeps: s.dashpot_sweeps - before.dashpot_sweeps,
+                    dashpot_slabs: s.dashpot_slabs,
                 }
             },
         });

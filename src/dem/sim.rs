@@ -346,6 +346,29 @@ impl<'a, T> DisjointSlices<'a, T> {
         // SAFETY: in bounds by the assert; disjointness is the caller's contract.
         unsafe { std::slice::from_raw_parts_mut(self.ptr.add(a), b - a) }
     }
+
+    /// Element k.
+    /// # Safety
+    /// No other thread may write element k meanwhile.
+    #[inline(always)]
+    unsafe fn get(&self, k: usize) -> T
+    where
+        T: Copy,
+    {
+        assert!(k < self.len);
+        // SAFETY: in bounds by the assert; no concurrent write by the caller's contract.
+        unsafe { *self.ptr.add(k) }
+    }
+
+    /// Writes element k.
+    /// # Safety
+    /// No other thread may read or write element k meanwhile, nor hold a range holding it.
+    #[inline(always)]
+    unsafe fn set(&self, k: usize, x: T) {
+        assert!(k < self.len);
+        // SAFETY: in bounds by the assert; exclusive by the caller's contract.
+        unsafe { *self.ptr.add(k) = x }
+    }
 }
 
 /// Partial sums of one chunk of contacts, and its deepest overlap.
@@ -394,6 +417,8 @@ pub struct StepStats {
     pub dashpot_seconds: f64,
     /// Gauss–Seidel sweeps of the implicit dashpot stage, summed over the steps.
     pub dashpot_sweeps: u64,
+    /// Slabs of the implicit dashpot stage's current plan (1: a serial solve; 0: none built).
+    pub dashpot_slabs: u64,
 }
 
 /// What a running simulation holds beside its [`SimState`] that its future depends on, for
@@ -460,8 +485,11 @@ struct Workspace {
     extra_f: Vec<Vector3<f64>>,
     extra_t: Vec<Vector3<f64>>,
     bond_out: Vec<(BondLoad, Option<super::laws::bond::BreakMode>)>,
-    /// Rows of the implicit dashpot stage (reused allocation).
-    dashpot_rows: Vec<DashpotRow>,
+    /// The implicit dashpot stage's order and rows, rebuilt with the neighbour lists.
+    dashpot: DashpotPlan,
+    /// Its stopping tolerance, sweep limit ([`Simulation::set_dashpot_tolerance`]) and
+    /// relaxation ω ([`Simulation::set_dashpot_relaxation`]).
+    dashpot_solve: (f64, u32, f64),
     stats: StepStats,
     /// The deepest overlap of the last force evaluation.
     deepest: Deepest,
@@ -684,7 +712,7 @@ fn kick_drift_chunk(
 }
 
 /// One touching contact in the implicit dashpot stage.
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone, Copy, Default)]
 struct DashpotRow {
     i: u32,
     /// The partner grain, or [`WALL_PARTNER`] for a wall moving at `wall_velocity`.
@@ -718,6 +746,135 @@ const WALL_PARTNER: u32 = u32::MAX;
 /// `Workspace::j_slot` of a pair whose two grains lie in one particle chunk.
 const IN_CHUNK: u32 = u32::MAX;
 
+/// At most this many slabs split the grains for the implicit dashpot solve
+/// ([`DashpotPlan`]); a power of two, so that each phase's slabs share out evenly among 2, 4
+/// or 8 threads.
+const DASHPOT_MAX_SLABS: usize = 16;
+/// At least this many grains per slab: under 4 × this (1 024 grains) one slab, a serial solve,
+/// where a parallel region costs more than a sweep.
+const DASHPOT_MIN_SLAB_GRAINS: usize = 256;
+/// Histogram bins per slab (of the largest count) that cut the grains into slabs of nearly
+/// equal counts ([`dashpot_plan`]).
+const DASHPOT_SLAB_BINS: usize = 64;
+
+/// One candidate contact of the implicit dashpot solve: grain `i`, partner `j` (or
+/// [`WALL_PARTNER`]) and its index in `pairs` or `wall_contacts`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct DashpotKey {
+    i: u32,
+    j: u32,
+    contact: u32,
+}
+
+/// The implicit dashpot solve's order, built once per neighbour rebuild from the candidate
+/// lists and the positions at that rebuild (the checkpoint's reference: a resumed run builds
+/// the same plan). The grains are cut into `slabs` slabs of nearly equal grain counts along
+/// the longest axis of the packing; every candidate contact belongs to the lower slab of its
+/// two grains (a wall contact to its grain's; across a periodic seam, to the last slab), and
+/// every candidate joins two grains of the same or of adjacent slabs (checked; if not, the
+/// slab count halves, down to one slab). So the contacts of the even slabs share no grain
+/// across slabs, nor those of the odd ones: a sweep runs the even slabs in parallel, then
+/// the odd ones, each slab in list order, whatever the thread count.
+#[derive(Debug, Default)]
+struct DashpotPlan {
+    /// Whether the candidate lists changed since the plan was built.
+    stale: bool,
+    slabs: usize,
+    /// The candidates, slab by slab, each slab in list order (pairs, then wall contacts).
+    keys: Vec<DashpotKey>,
+    /// `keys[start[s]..start[s + 1]]`: slab s.
+    start: Vec<usize>,
+    /// Each step: slab s's touching, damped contacts at `rows[start[s]..start[s] + active[s]]`.
+    rows: Vec<DashpotRow>,
+    active: Vec<usize>,
+}
+
+/// The even slabs, then the odd ones: the two phases of a sweep.
+fn dashpot_phases(slabs: usize) -> [Vec<usize>; 2] {
+    [(0..slabs).step_by(2).collect(), (1..slabs).step_by(2).collect()]
+}
+
+/// Cuts the grains at positions `x` into slabs for the contacts `pairs` and `walls`
+/// ([`DashpotPlan`]); returns the slab count, the keys slab by slab and the slab starts.
+fn dashpot_plan(pairs: &[PairContact], walls: &[WallContact], x: &[Vector3<f64>]) -> (usize, Vec<DashpotKey>, Vec<usize>) {
+    let n = x.len();
+    let mut slabs = 1;
+    while slabs * 2 <= DASHPOT_MAX_SLABS && slabs * 2 * DASHPOT_MIN_SLAB_GRAINS <= n {
+        slabs *= 2;
+    }
+    let mut slab_of = vec![0u32; n];
+    if slabs >= 4 {
+        let (lo, hi) =
+            x.iter().fold((Vector3::repeat(f64::INFINITY), Vector3::repeat(f64::NEG_INFINITY)), |(lo, hi), p| (lo.inf(p), hi.sup(p)));
+        let axis = (hi - lo).imax();
+        // Equal grain counts per slab without a sort (the plan is rebuilt with every list): a
+        // histogram of DASHPOT_SLAB_BINS bins per slab along the axis; a bin goes to the slab
+        // of its middle grain's rank, so the slabs are contiguous along the axis.
+        let bins = DASHPOT_SLAB_BINS * DASHPOT_MAX_SLABS;
+        let scale = if hi[axis] > lo[axis] { bins as f64 / (hi[axis] - lo[axis]) } else { 0.0 };
+        let bin_of: Vec<u32> = x.iter().map(|p| (((p[axis] - lo[axis]) * scale) as usize).min(bins - 1) as u32).collect();
+        let mut below = vec![0usize; bins + 1];
+        for &b in &bin_of {
+            below[b as usize + 1] += 1;
+        }
+        for b in 0..bins {
+            below[b + 1] += below[b];
+        }
+        while slabs >= 4 {
+            let slab_of_bin: Vec<u32> = (0..bins).map(|b| (((below[b] + below[b + 1]) / 2) * slabs / n) as u32).collect();
+            for (g, &b) in bin_of.iter().enumerate() {
+                slab_of[g] = slab_of_bin[b as usize];
+            }
+            let last = slabs as u32 - 1;
+            let adjacent = |a: u32, b: u32| a.abs_diff(b) <= 1 || a.min(b) == 0 && a.max(b) == last;
+            if pairs.iter().all(|c| adjacent(slab_of[c.i as usize], slab_of[c.j as usize])) {
+                break;
+            }
+            slabs /= 2;
+        }
+        if slabs < 4 {
+            slabs = 1;
+            slab_of.fill(0);
+        }
+    }
+    let last = slabs as u32 - 1;
+    let owner = |a: u32, b: u32| if a.min(b) == 0 && a.max(b) == last && last > 1 { last } else { a.min(b) };
+    let keys: Vec<(u32, DashpotKey)> = pairs
+        .iter()
+        .enumerate()
+        .map(|(k, c)| (owner(slab_of[c.i as usize], slab_of[c.j as usize]), DashpotKey { i: c.i, j: c.j, contact: k as u32 }))
+        .chain(
+            walls
+                .iter()
+                .enumerate()
+                .map(|(k, c)| (slab_of[c.grain as usize], DashpotKey { i: c.grain, j: WALL_PARTNER, contact: k as u32 })),
+        )
+        .collect();
+    let mut start = vec![0usize; slabs + 1];
+    for (s, _) in &keys {
+        start[*s as usize + 1] += 1;
+    }
+    for s in 0..slabs {
+        start[s + 1] += start[s];
+    }
+    let mut fill = start.clone();
+    let mut sorted = vec![DashpotKey { i: 0, j: 0, contact: 0 }; keys.len()];
+    for (s, k) in keys {
+        sorted[fill[s as usize]] = k;
+        fill[s as usize] += 1;
+    }
+    (slabs, sorted, start)
+}
+
+/// What one slab's pass did: energy sums (J) and the largest impulse and impulse change (N·s).
+#[derive(Debug, Clone, Copy, Default)]
+struct SlabSums {
+    kinetic_change: f64,
+    external_work: f64,
+    largest: f64,
+    largest_change: f64,
+}
+
 /// What the implicit dashpot stage did to the energy account, J.
 struct DashpotStage {
     /// Change of kinetic energy of the free grains (≤ 0 when only grains touch).
@@ -727,140 +884,223 @@ struct DashpotStage {
     sweeps: u32,
 }
 
-/// The implicit normal dashpots ([`DashpotScheme::Implicit`]): after the closing kick, finds the
-/// impulses P_c = Δt D_n δ̇_c with δ̇_c = n·(v_i − v_j) taken *after* all impulses (backward
-/// Euler over the step), subject to P_c ≥ −Δt f_elastic (the no-pull clamp of MODEL.md §3, now
-/// a constraint of the solve). The solve is projected SOR over the contacts in list order
-/// (serial: the result does not depend on the thread count), started from the last step's
-/// impulses. The exact update of one contact,
+/// The implicit normal dashpots ([`DashpotScheme::Implicit`], MODEL.md §8): after the closing
+/// kick, finds the impulses P_c = Δt D_n δ̇_c with δ̇_c = n·(v_i − v_j) taken *after* all
+/// impulses (backward Euler over the step), subject to P_c ≥ −Δt f_elastic (the no-pull clamp
+/// of MODEL.md §3, now a constraint of the solve). The exact update of one contact,
 ///   P_c ← max(floor, Δt D_n (δ̇_c + P_c (1/m_i + 1/m_j)) / (1 + Δt D_n (1/m_i + 1/m_j))),
 /// is the backward-Euler step of that pair alone. The solution of the whole system is
 /// v⁺ = (M + Δt C)⁻¹ M v with C ⪰ 0, a contraction in kinetic energy for any D_n Δt/m*, so the
-/// time step is left to the springs. The impulses go into the velocities, the stored normal
-/// forces (f_n = f_elastic + P/Δt, read by the homogenisation), the wall reactions and the
-/// forces of prescribed grains (what a loading layer or a clamped membrane row measures); the
-/// energy they remove is counted as damping, exactly (kinetic energy change plus the work of
-/// walls and drives, update by update).
-fn implicit_dashpot_stage(st: &mut SimState, rows: &mut Vec<DashpotRow>, dt: f64) -> DashpotStage {
-    let p = &mut st.particles;
-    rows.clear();
-    let mut add = |i: u32, j: u32, contact: u32, s: &ContactState, d: &DashpotHistory, wall_velocity: Vector3<f64>| {
-        if s.touching && d.damping_coefficient > 0.0 {
-            let h_damping = dt * d.damping_coefficient;
-            let inv = |k: u32| p.motion[k as usize].inverse_mass_along(p.mass[k as usize], &d.normal);
-            let (inv_i, inv_j) = (inv(i), if j == WALL_PARTNER { 0.0 } else { inv(j) });
-            let along = |k: u32| k != WALL_PARTNER && p.motion[k as usize].along().is_some();
-            rows.push(DashpotRow {
-                i,
-                j,
-                contact,
-                n: d.normal,
-                wall_velocity,
-                inv_i,
-                inv_j,
-                along: along(i) as u8 | (along(j) as u8) << 1,
-                h_damping,
-                gain: 1.0 / (1.0 + h_damping * (inv_i + inv_j)),
-                floor: -dt * s.normal_force,
-                impulse: 0.0,
-                warm: dt * d.damper_force,
-            });
-        }
-    };
-    for ((k, c), d) in st.pairs.iter().enumerate().zip(&st.pair_dashpot) {
-        add(c.i, c.j, k as u32, &c.state, d, Vector3::zeros());
+/// time step is left to the springs.
+///
+/// The solve is projected SOR (relaxation `omega`, default [`IMPLICIT_DASHPOT_RELAXATION`]),
+/// started from the last step's impulses, in the order of the `plan` ([`DashpotPlan`]): the
+/// even slabs, then the odd ones, each slab's contacts in list order. The slabs of one phase
+/// share no grain, so running them at once (on `pool`) gives the same updates as running
+/// them one after another: each sweep *is* a serial Gauss–Seidel sweep in that fixed
+/// permuted order, and projected SOR converges for any fixed order and 0 < ω < 2 (the system
+/// M + Δt C is symmetric positive definite, the constraints are bounds). The energy sums are
+/// summed per slab, and the slabs' sums in slab order, so the result is the same bits on any
+/// number of threads, with or without the pool.
+///
+/// The impulses go into the velocities, the stored normal forces (f_n = f_elastic + P/Δt,
+/// read by the homogenisation), the wall reactions and the forces of prescribed grains (what
+/// a loading layer or a clamped membrane row measures); the energy they remove is counted as
+/// damping, exactly (kinetic energy change plus the work of walls and drives, update by
+/// update).
+fn implicit_dashpot_stage(
+    st: &mut SimState,
+    plan: &mut DashpotPlan,
+    ref_position: &[Vector3<f64>],
+    (tolerance, max_sweeps, omega): (f64, u32, f64),
+    pool: Option<&rayon::ThreadPool>,
+    dt: f64,
+) -> DashpotStage {
+    if plan.stale {
+        (plan.slabs, plan.keys, plan.start) = dashpot_plan(&st.pairs, &st.wall_contacts, ref_position);
+        plan.rows.clear();
+        plan.rows.resize(plan.keys.len(), DashpotRow::default());
+        plan.active = vec![0; plan.slabs];
+        plan.stale = false;
     }
-    for (k, c) in st.wall_contacts.iter().enumerate() {
-        add(c.grain, WALL_PARTNER, k as u32, &c.state, &c.dashpot, st.walls[c.wall as usize].velocity);
-    }
-    let Particles { velocity: v, motion, mass, force, .. } = p;
-    let (motion, mass) = (&*motion, &*mass);
-    let (mut kinetic_change, mut external_work) = (0.0, 0.0);
-    // Moves contact r's impulse to `target`; returns the change.
-    let mut set = |r: &mut DashpotRow, target: f64, v: &mut [Vector3<f64>]| -> f64 {
-        let dp = target - r.impulse;
-        if dp == 0.0 {
-            return 0.0;
-        }
-        let (i, j) = (r.i as usize, r.j as usize);
-        let ni = r.n.dot(&v[i]);
-        let nj = r.n.dot(&if r.j == WALL_PARTNER { r.wall_velocity } else { v[j] });
-        r.impulse = target;
-        // i receives −dP n, the partner +dP n. A prescribed body keeps its velocity: its drive
-        // supplies the opposite impulse and does the work. One prescribed along an axis a moves
-        // across it, along n⊥ = n − a(a·n) (n·n⊥ = 1 − (a·n)², so n·Δv = ∓dP inv as for a free
-        // body), and its drive takes the rest, ±dP (n − n⊥).
-        if r.along & 1 != 0 {
-            let nt = motion[i].along().map_or(r.n, |a| a.across(r.n));
-            let nti = nt.dot(&v[i]);
-            v[i] -= nt * (dp / mass[i]);
-            kinetic_change += dp * (0.5 * dp * r.inv_i - nti);
-            external_work += dp * (ni - nti);
-        } else if r.inv_i > 0.0 {
-            v[i] -= r.n * (dp * r.inv_i);
-            kinetic_change += dp * (0.5 * dp * r.inv_i - ni);
-        } else {
-            external_work += dp * ni;
-        }
-        if r.along & 2 != 0 {
-            let nt = motion[j].along().map_or(r.n, |a| a.across(r.n));
-            let ntj = nt.dot(&v[j]);
-            v[j] += nt * (dp / mass[j]);
-            kinetic_change += dp * (0.5 * dp * r.inv_j + ntj);
-            external_work -= dp * (nj - ntj);
-        } else if r.inv_j > 0.0 {
-            v[j] += r.n * (dp * r.inv_j);
-            kinetic_change += dp * (0.5 * dp * r.inv_j + nj);
-        } else {
-            external_work -= dp * nj;
-        }
-        dp
-    };
-    // Warm start: the last step's impulses (the dashpot forces change little from step to step).
-    for r in rows.iter_mut() {
-        let warm = r.warm.max(r.floor);
-        set(r, warm, v);
-    }
-    let mut sweeps = 0;
-    while sweeps < IMPLICIT_DASHPOT_MAX_SWEEPS {
-        sweeps += 1;
-        let (mut largest, mut largest_change) = (0.0f64, 0.0f64);
-        for r in rows.iter_mut() {
-            let vj = if r.j == WALL_PARTNER { r.wall_velocity } else { v[r.j as usize] };
-            let free_rate = r.n.dot(&(v[r.i as usize] - vj)) + r.impulse * (r.inv_i + r.inv_j);
-            let exact = r.h_damping * free_rate * r.gain;
-            let target = (r.impulse + IMPLICIT_DASHPOT_RELAXATION * (exact - r.impulse)).max(r.floor);
-            let dp = set(r, target, v);
-            largest = largest.max(target.abs());
-            largest_change = largest_change.max(dp.abs());
-        }
-        if largest_change <= IMPLICIT_DASHPOT_TOLERANCE * largest {
-            break;
-        }
-    }
-    for r in rows.iter() {
-        let f = r.impulse / dt;
-        let (i, j) = (r.i as usize, r.j as usize);
-        let (s, d) = if r.j == WALL_PARTNER {
-            let c = &mut st.wall_contacts[r.contact as usize];
-            (&mut c.state, &mut c.dashpot)
-        } else {
-            (&mut st.pairs[r.contact as usize].state, &mut st.pair_dashpot[r.contact as usize])
+    let parallel = pool.is_some() && plan.slabs > 1;
+    let solve = |st: &mut SimState, plan: &mut DashpotPlan| -> DashpotStage {
+        let DashpotPlan { slabs, keys, start, rows, active, .. } = plan;
+        let (slabs, keys, start) = (*slabs, &keys[..], &start[..]);
+        // Runs `f` on each slab of `list`, in parallel or in order; results in list order.
+        let each = |list: &[usize], f: &(dyn Fn(usize) -> SlabSums + Sync)| -> Vec<SlabSums> {
+            if parallel { list.par_iter().map(|&s| f(s)).collect() } else { list.iter().map(|&s| f(s)).collect() }
         };
-        d.damper_force = f;
-        s.normal_force = (s.normal_force + f).max(0.0);
-        // What the drives take (their reactions): the whole force, or its part along the axis.
-        let driven = |k: usize| motion[k].along().map_or(r.n, |a| r.n - a.across(r.n));
-        if r.along & 1 != 0 || r.inv_i == 0.0 {
-            force[i] -= driven(i) * f;
+        // This step's rows: the touching, damped candidates, slab by slab.
+        {
+            let p = &st.particles;
+            let (pairs, pair_dashpot, wall_contacts, walls) = (&st.pairs, &st.pair_dashpot, &st.wall_contacts, &st.walls);
+            let out = DisjointSlices::new(rows);
+            let fill = |s: usize| -> usize {
+                // SAFETY: slab s's range, handed to this call only.
+                let rows = unsafe { out.range(start[s], start[s + 1]) };
+                let mut m = 0;
+                for key in &keys[start[s]..start[s + 1]] {
+                    let (c, d, wall_velocity) = if key.j == WALL_PARTNER {
+                        let w = &wall_contacts[key.contact as usize];
+                        (&w.state, &w.dashpot, walls[w.wall as usize].velocity)
+                    } else {
+                        (&pairs[key.contact as usize].state, &pair_dashpot[key.contact as usize], Vector3::zeros())
+                    };
+                    if !(c.touching && d.damping_coefficient > 0.0) {
+                        continue;
+                    }
+                    let (i, j) = (key.i, key.j);
+                    let h_damping = dt * d.damping_coefficient;
+                    let inv = |k: u32| p.motion[k as usize].inverse_mass_along(p.mass[k as usize], &d.normal);
+                    let (inv_i, inv_j) = (inv(i), if j == WALL_PARTNER { 0.0 } else { inv(j) });
+                    let along = |k: u32| k != WALL_PARTNER && p.motion[k as usize].along().is_some();
+                    rows[m] = DashpotRow {
+                        i,
+                        j,
+                        contact: key.contact,
+                        n: d.normal,
+                        wall_velocity,
+                        inv_i,
+                        inv_j,
+                        along: along(i) as u8 | (along(j) as u8) << 1,
+                        h_damping,
+                        gain: 1.0 / (1.0 + h_damping * (inv_i + inv_j)),
+                        floor: -dt * c.normal_force,
+                        impulse: 0.0,
+                        warm: dt * d.damper_force,
+                    };
+                    m += 1;
+                }
+                m
+            };
+            let counts: Vec<usize> = if parallel { (0..slabs).into_par_iter().map(fill).collect() } else { (0..slabs).map(fill).collect() };
+            active.copy_from_slice(&counts);
         }
-        if r.j == WALL_PARTNER {
-            st.walls[st.wall_contacts[r.contact as usize].wall as usize].force += r.n * f;
-        } else if r.along & 2 != 0 || r.inv_j == 0.0 {
-            force[j] += driven(j) * f;
+        let phases = dashpot_phases(slabs);
+        let (mut kinetic_change, mut external_work) = (0.0, 0.0);
+        let mut sweeps = 0;
+        let Particles { velocity, motion, mass, force, .. } = &mut st.particles;
+        let (motion, mass) = (&*motion, &*mass);
+        {
+            let v = DisjointSlices::new(velocity);
+            let rows = DisjointSlices::new(rows);
+            let active = &active[..];
+            // One pass over slab s: the warm start (`warm`) or one SOR sweep.
+            let pass = |s: usize, warm: bool| -> SlabSums {
+                // SAFETY: slab s's rows, handed to this call only; the grains of its rows are
+                // touched by no other slab of its phase ([`dashpot_plan`]), and the phases run
+                // one after the other.
+                let rows = unsafe { rows.range(start[s], start[s] + active[s]) };
+                let mut sums = SlabSums::default();
+                for r in rows.iter_mut() {
+                    let (i, j) = (r.i as usize, r.j as usize);
+                    // SAFETY (every get and set below): i and j are grains of slab s's rows.
+                    let vi = unsafe { v.get(i) };
+                    let vj = if r.j == WALL_PARTNER { r.wall_velocity } else { unsafe { v.get(j) } };
+                    let target = if warm {
+                        r.warm.max(r.floor)
+                    } else {
+                        let free_rate = r.n.dot(&(vi - vj)) + r.impulse * (r.inv_i + r.inv_j);
+                        let exact = r.h_damping * free_rate * r.gain;
+                        (r.impulse + omega * (exact - r.impulse)).max(r.floor)
+                    };
+                    let dp = target - r.impulse;
+                    sums.largest = sums.largest.max(target.abs());
+                    sums.largest_change = sums.largest_change.max(dp.abs());
+                    if dp == 0.0 {
+                        continue;
+                    }
+                    let (ni, nj) = (r.n.dot(&vi), r.n.dot(&vj));
+                    r.impulse = target;
+                    // i receives −dP n, the partner +dP n. A prescribed body keeps its velocity:
+                    // its drive supplies the opposite impulse and does the work. One prescribed
+                    // along an axis a moves across it, along n⊥ = n − a(a·n) (n·n⊥ = 1 − (a·n)²,
+                    // so n·Δv = ∓dP inv as for a free body), and its drive takes the rest,
+                    // ±dP (n − n⊥).
+                    if r.along & 1 != 0 {
+                        let nt = motion[i].along().map_or(r.n, |a| a.across(r.n));
+                        let nti = nt.dot(&vi);
+                        unsafe { v.set(i, vi - nt * (dp / mass[i])) };
+                        sums.kinetic_change += dp * (0.5 * dp * r.inv_i - nti);
+                        sums.external_work += dp * (ni - nti);
+                    } else if r.inv_i > 0.0 {
+                        unsafe { v.set(i, vi - r.n * (dp * r.inv_i)) };
+                        sums.kinetic_change += dp * (0.5 * dp * r.inv_i - ni);
+                    } else {
+                        sums.external_work += dp * ni;
+                    }
+                    if r.along & 2 != 0 {
+                        let nt = motion[j].along().map_or(r.n, |a| a.across(r.n));
+                        let ntj = nt.dot(&vj);
+                        unsafe { v.set(j, vj + nt * (dp / mass[j])) };
+                        sums.kinetic_change += dp * (0.5 * dp * r.inv_j + ntj);
+                        sums.external_work -= dp * (nj - ntj);
+                    } else if r.inv_j > 0.0 {
+                        unsafe { v.set(j, vj + r.n * (dp * r.inv_j)) };
+                        sums.kinetic_change += dp * (0.5 * dp * r.inv_j + nj);
+                    } else {
+                        sums.external_work -= dp * nj;
+                    }
+                }
+                sums
+            };
+            // Warm start: the last step's impulses (the dashpot forces change little from step
+            // to step); then the sweeps.
+            let warm_pass = |s: usize| pass(s, true);
+            let sweep_pass = |s: usize| pass(s, false);
+            for phase in &phases {
+                for x in each(phase, &warm_pass) {
+                    kinetic_change += x.kinetic_change;
+                    external_work += x.external_work;
+                }
+            }
+            while sweeps < max_sweeps {
+                sweeps += 1;
+                let (mut largest, mut largest_change) = (0.0f64, 0.0f64);
+                for phase in &phases {
+                    for x in each(phase, &sweep_pass) {
+                        kinetic_change += x.kinetic_change;
+                        external_work += x.external_work;
+                        largest = largest.max(x.largest);
+                        largest_change = largest_change.max(x.largest_change);
+                    }
+                }
+                if largest_change <= tolerance * largest {
+                    break;
+                }
+            }
         }
+        for s in 0..slabs {
+            for r in &rows[start[s]..start[s] + active[s]] {
+                let f = r.impulse / dt;
+                let (i, j) = (r.i as usize, r.j as usize);
+                let (c, d) = if r.j == WALL_PARTNER {
+                    let w = &mut st.wall_contacts[r.contact as usize];
+                    (&mut w.state, &mut w.dashpot)
+                } else {
+                    (&mut st.pairs[r.contact as usize].state, &mut st.pair_dashpot[r.contact as usize])
+                };
+                d.damper_force = f;
+                c.normal_force = (c.normal_force + f).max(0.0);
+                // What the drives take (their reactions): the whole force, or its part along the axis.
+                let driven = |k: usize| motion[k].along().map_or(r.n, |a| r.n - a.across(r.n));
+                if r.along & 1 != 0 || r.inv_i == 0.0 {
+                    force[i] -= driven(i) * f;
+                }
+                if r.j == WALL_PARTNER {
+                    st.walls[st.wall_contacts[r.contact as usize].wall as usize].force += r.n * f;
+                } else if r.along & 2 != 0 || r.inv_j == 0.0 {
+                    force[j] += driven(j) * f;
+                }
+            }
+        }
+        DashpotStage { kinetic_change, external_work, sweeps }
+    };
+    match pool {
+        Some(pool) if parallel => pool.install(|| solve(st, plan)),
+        _ => solve(st, plan),
     }
-    DashpotStage { kinetic_change, external_work, sweeps }
 }
 
 /// A running simulation: the state and the workspace that steps it.
@@ -928,7 +1168,8 @@ impl Simulation {
                 extra_f: vec![],
                 extra_t: vec![],
                 bond_out: vec![],
-                dashpot_rows: vec![],
+                dashpot: DashpotPlan { stale: true, ..DashpotPlan::default() },
+                dashpot_solve: (IMPLICIT_DASHPOT_TOLERANCE, IMPLICIT_DASHPOT_MAX_SWEEPS, IMPLICIT_DASHPOT_RELAXATION),
                 stats: StepStats::default(),
                 deepest: Deepest::default(),
                 domain,
@@ -1226,6 +1467,20 @@ impl Simulation {
     /// Counters.
     pub fn stats(&self) -> &StepStats {
         &self.ws.stats
+    }
+
+    /// Stops the implicit dashpot sweeps when no impulse changes by more than `tolerance` of the
+    /// largest one, or after `max_sweeps` (defaults [`IMPLICIT_DASHPOT_TOLERANCE`],
+    /// [`IMPLICIT_DASHPOT_MAX_SWEEPS`]); tests converge the solve further to check it.
+    pub fn set_dashpot_tolerance(&mut self, tolerance: f64, max_sweeps: u32) {
+        (self.ws.dashpot_solve.0, self.ws.dashpot_solve.1) = (tolerance, max_sweeps);
+    }
+
+    /// Sets the over-relaxation factor ω of the implicit dashpot sweeps (0 < ω < 2; default
+    /// [`IMPLICIT_DASHPOT_RELAXATION`]), for a study of its convergence.
+    pub fn set_dashpot_relaxation(&mut self, omega: f64) {
+        assert!(omega > 0.0 && omega < 2.0, "projected SOR converges for 0 < ω < 2, not {omega}");
+        self.ws.dashpot_solve.2 = omega;
     }
 
     /// Uses the thread pool from `particles` grains on (default [`PARALLEL_MIN_PARTICLES`]);
@@ -1719,11 +1974,12 @@ impl Simulation {
         ws.stats.force_seconds += t_pairs.elapsed().as_secs_f64();
         if kick && st.normal_dashpot == DashpotScheme::Implicit && dt > 0.0 {
             let t_dashpot = Instant::now();
-            let stage = implicit_dashpot_stage(st, &mut ws.dashpot_rows, dt);
+            let stage = implicit_dashpot_stage(st, &mut ws.dashpot, &ws.ref_position, ws.dashpot_solve, pool, dt);
             totals[0] += stage.kinetic_change;
             totals[1] += stage.external_work / dt;
             st.energy.damping += stage.external_work - stage.kinetic_change;
             ws.stats.dashpot_sweeps += stage.sweeps as u64;
+            ws.stats.dashpot_slabs = ws.dashpot.slabs as u64;
             ws.stats.dashpot_seconds += t_dashpot.elapsed().as_secs_f64();
         }
         ws.deepest = sums.deepest;
@@ -2062,6 +2318,9 @@ fn fit_histories(st: &mut SimState, table: &PairTable) {
 fn index_lists(st: &SimState, ws: &mut Workspace) {
     let p = &st.particles;
     let n = p.len();
+    // The implicit dashpot stage's plan follows the lists (built at its next call, from the
+    // positions of this rebuild, `ref_position`).
+    ws.dashpot.stale = true;
     ws.pair_start.clear();
     ws.pair_start.resize(n + 1, 0);
     ws.j_start.clear();
@@ -2345,5 +2604,91 @@ mod tests {
             }
         }
         assert!(carried > 1000 && opened > 1000, "both paths ran: {carried} carried, {opened} opened");
+    }
+
+    /// Checks a plan: the keys are the candidates (each once), and within each phase no grain
+    /// belongs to rows of two different slabs. Returns how many rows each phase holds.
+    fn check_plan(pairs: &[PairContact], walls: &[WallContact], slabs: usize, keys: &[DashpotKey], start: &[usize]) -> [usize; 2] {
+        assert_eq!(start.len(), slabs + 1);
+        assert_eq!(start[slabs], keys.len());
+        assert_eq!(keys.len(), pairs.len() + walls.len());
+        let mut seen = vec![false; keys.len()];
+        for k in keys {
+            let (index, expect) = if k.j == WALL_PARTNER {
+                (pairs.len() + k.contact as usize, (walls[k.contact as usize].grain, WALL_PARTNER))
+            } else {
+                (k.contact as usize, (pairs[k.contact as usize].i, pairs[k.contact as usize].j))
+            };
+            assert_eq!((k.i, k.j), expect, "key {k:?} names another contact");
+            assert!(!std::mem::replace(&mut seen[index], true), "contact {index} listed twice");
+        }
+        let mut rows = [0; 2];
+        for (phase, list) in dashpot_phases(slabs).iter().enumerate() {
+            let mut owner: std::collections::HashMap<u32, usize> = Default::default();
+            for &s in list {
+                for k in &keys[start[s]..start[s + 1]] {
+                    rows[phase] += 1;
+                    for g in [k.i, k.j] {
+                        if g == WALL_PARTNER {
+                            continue;
+                        }
+                        let o = *owner.entry(g).or_insert(s);
+                        assert_eq!(o, s, "phase {phase}: grain {g} in rows of slabs {o} and {s}");
+                    }
+                }
+            }
+        }
+        rows
+    }
+
+    #[test]
+    fn no_dashpot_phase_holds_two_slabs_sharing_a_grain() {
+        // A simple cubic lattice of 13³ = 2 197 unit-spaced grains (8 slabs: 2 197 / 256 grains,
+        // rounded down to a power of two), each paired with its 18 neighbours within 1.5
+        // (faces and edges of its cell), with walls on the faces x = 0 and x = 12.
+        let m = 13;
+        let x: Vec<Vector3<f64>> =
+            (0..m * m * m).map(|k| Vector3::new((k / (m * m)) as f64, ((k / m) % m) as f64, (k % m) as f64)).collect();
+        let mut pairs = vec![];
+        let mut walls = vec![];
+        for i in 0..x.len() {
+            for j in i + 1..x.len() {
+                if (x[j] - x[i]).norm_squared() <= 2.25 {
+                    pairs.push(PairContact { i: i as u32, j: j as u32, state: ContactState::default() });
+                }
+            }
+            for (wall, face) in [(0u16, 0.0), (1, (m - 1) as f64)] {
+                if x[i].x == face {
+                    walls.push(WallContact::open(i as u32, wall));
+                }
+            }
+        }
+        let (slabs, keys, start) = dashpot_plan(&pairs, &walls, &x);
+        assert_eq!(slabs, 8);
+        let rows = check_plan(&pairs, &walls, slabs, &keys, &start);
+        eprintln!("{slabs} slabs, rows per phase {rows:?}, slab starts {start:?}");
+        // Nearly equal grain counts per slab: each phase holds about half the rows.
+        assert!(rows.iter().all(|&r| r > keys.len() / 4), "rows per phase {rows:?}");
+        // A periodic chain of 2 048 grains (8 slabs): the seam pair (0, 2047) joins the first
+        // and the last slab and belongs to the last, an odd one.
+        let n = 2048;
+        let x: Vec<Vector3<f64>> = (0..n).map(|k| Vector3::new(k as f64, 0.0, 0.0)).collect();
+        let chain: Vec<PairContact> = (0..n as u32 - 1)
+            .map(|k| (k, k + 1))
+            .chain([(0, n as u32 - 1)])
+            .map(|(i, j)| PairContact { i, j, state: ContactState::default() })
+            .collect();
+        let walls = [WallContact::open(5, 0)];
+        let (slabs, keys, start) = dashpot_plan(&chain, &walls, &x);
+        assert_eq!(slabs, 8);
+        check_plan(&chain, &walls, slabs, &keys, &start);
+        let seam = keys.iter().position(|k| (k.i, k.j) == (0, n as u32 - 1)).unwrap();
+        assert!(seam >= start[7], "the seam pair sits in slab {}", start.iter().rposition(|&s| s <= seam).unwrap());
+        // Pairs reaching across half the chain: no slab cut keeps them adjacent, so one slab.
+        let far: Vec<PairContact> =
+            (0..n as u32 / 2).map(|k| PairContact { i: k, j: k + n as u32 / 2, state: ContactState::default() }).collect();
+        let (slabs, keys, start) = dashpot_plan(&far, &[], &x);
+        assert_eq!(slabs, 1);
+        check_plan(&far, &[], slabs, &keys, &start);
     }
 }

@@ -95,13 +95,12 @@ fn over_damped_pair_steps_implicitly_where_the_explicit_step_fails() {
     assert!(lowest > (1.0 - 0.05 * 0.5) * delta_eq, "over-damped grain overshot to {} δ_eq", lowest / delta_eq);
 }
 
-#[test]
-fn implicit_dashpots_conserve_momentum_and_ignore_the_thread_count() {
-    // 1 500 grains of the benchmark packing, walls removed, stirred, with a dashpot so heavy
-    // (D_n = 0.1 N·s/m, ζ ≈ 14 on the lightest pair at the packing's overlaps) that the
-    // explicit step at this Δt would be unstable. The stage's impulses are equal and opposite: total momentum is kept to
-    // round-off (1e-12 of Σ m|v|), and the serial sweep gives the same bits on one or two threads.
-    let mut initial = shearlab::app::bench::bench_state(1500, 3);
+/// `n` grains of the benchmark packing (seed `seed`), walls removed, stirred (velocities
+/// uniform in [−1, 1] m/s per axis), with a dashpot so heavy (D_n = 0.1 N·s/m, ζ ≈ 14 on the
+/// lightest pair at the packing's overlaps, Table 5.1's regime) that the explicit step at
+/// the returned Δt (half the springs' own limit) would be unstable.
+fn heavy_damping_state(n: usize, seed: u64) -> SimState {
+    let mut initial = shearlab::app::bench::bench_state(n, seed);
     initial.walls.clear();
     for m in &mut initial.materials {
         m.normal_damping = NormalDamping::Coefficient(0.1);
@@ -111,11 +110,6 @@ fn implicit_dashpots_conserve_momentum_and_ignore_the_thread_count() {
         let rng = &mut initial.rng;
         initial.particles.velocity[i] = Vector3::new(rng.range(-1.0, 1.0), rng.range(-1.0, 1.0), rng.range(-1.0, 1.0));
     }
-    let momentum = |s: &SimState| -> (Vector3<f64>, f64) {
-        let p = &s.particles;
-        (0..p.len()).fold((Vector3::zeros(), 0.0), |(a, b), i| (a + p.velocity[i] * p.mass[i], b + p.velocity[i].norm() * p.mass[i]))
-    };
-    let (p0, scale) = momentum(&initial);
     // Half the springs' own limit, above the explicit damped one.
     let limit = |s: &SimState| Simulation::new(s.clone(), 1).unwrap().critical_time_step().smallest().unwrap();
     let mut explicit = initial.clone();
@@ -124,11 +118,27 @@ fn implicit_dashpots_conserve_momentum_and_ignore_the_thread_count() {
     initial.dt = 0.5 * springs.dt;
     eprintln!("Δt {:e} s; explicit limit {:e} s ({})", initial.dt, damped.dt, damped.mode);
     assert!(initial.dt > damped.dt, "the test must run where the explicit step cannot");
+    initial
+}
+
+#[test]
+fn implicit_dashpots_conserve_momentum_and_ignore_the_thread_count() {
+    // 1 500 grains under heavy dashpots ([`heavy_damping_state`]). The stage's impulses are
+    // equal and opposite: total momentum is kept to round-off (1e-12 of Σ m|v|), and the
+    // solve gives the same bits on one or two threads (threshold 0: the two-thread run takes
+    // the pool's path in every stage).
+    let initial = heavy_damping_state(1500, 3);
+    let momentum = |s: &SimState| -> (Vector3<f64>, f64) {
+        let p = &s.particles;
+        (0..p.len()).fold((Vector3::zeros(), 0.0), |(a, b), i| (a + p.velocity[i] * p.mass[i], b + p.velocity[i].norm() * p.mass[i]))
+    };
+    let (p0, scale) = momentum(&initial);
     let run = |threads: usize| {
         let mut sim = Simulation::new(initial.clone(), threads).unwrap();
         sim.set_parallel_threshold(0);
         sim.run_steps(600).unwrap();
-        eprintln!("sweeps per step {}", sim.stats().dashpot_sweeps as f64 / 600.0);
+        eprintln!("sweeps per step {}, {} slabs", sim.stats().dashpot_sweeps as f64 / 600.0, sim.stats().dashpot_slabs);
+        assert_eq!(sim.stats().dashpot_slabs, 4, "1 500 grains: 4 slabs, the solve in parallel on two threads");
         sim.state
     };
     let (a, b) = (run(1), run(2));
@@ -138,6 +148,87 @@ fn implicit_dashpots_conserve_momentum_and_ignore_the_thread_count() {
     let e = &a.energy;
     eprintln!("damping {:e} J of {:e} supplied, residual {:e}", e.damping, e.supplied(), e.balance_residual());
     assert!(e.damping > 0.5 * e.supplied(), "the heavy dashpots took only {:e} of {:e} J", e.damping, e.supplied());
+}
+
+#[test]
+fn the_slab_ordered_solve_agrees_with_the_converged_solution() {
+    // 2 100 grains under heavy dashpots: 8 slabs, the solve on two threads. After 30 steps
+    // (warm impulses, rebuilt lists) both runs, bitwise equal so far, take one more step: one
+    // with the run's tolerance, one converged to 1e-13 on one thread (the solution is unique,
+    // the system M + Δt C being positive definite, whatever the sweep order). The stop at
+    // tolerance τ leaves each impulse within ρ/(1 − ρ) · τ · P_max of it (the geometric tail
+    // of the last change, ρ the contraction per sweep, measured here from the sweeps the
+    // converged solve needed beyond the run's: ρ = (1e-13/τ)^(1/extra)); twice that bound
+    // covers the gap between the max norm used here and the energy norm in which SOR contracts.
+    let initial = heavy_damping_state(2100, 7);
+    let mut fast = Simulation::new(initial.clone(), 2).unwrap();
+    fast.set_parallel_threshold(0);
+    let mut tight = Simulation::new(initial, 1).unwrap();
+    fast.run_steps(30).unwrap();
+    tight.run_steps(30).unwrap();
+    assert!(fast.state == tight.state, "one and two threads differ before the comparison");
+    assert_eq!(fast.stats().dashpot_slabs, 8);
+    let tau = shearlab::dem::sim::IMPLICIT_DASHPOT_TOLERANCE;
+    tight.set_dashpot_tolerance(1e-13, 100_000);
+    let (s0, t0) = (fast.stats().dashpot_sweeps, tight.stats().dashpot_sweeps);
+    fast.step().unwrap();
+    tight.step().unwrap();
+    let (k_fast, k_tight) = (fast.stats().dashpot_sweeps - s0, tight.stats().dashpot_sweeps - t0);
+    assert!(k_tight > k_fast && k_tight < 100_000, "sweeps: {k_fast} at τ, {k_tight} converged");
+    let rho = (1e-13 / tau).powf(1.0 / (k_tight - k_fast) as f64);
+    let impulses = |s: &SimState| -> Vec<f64> { s.pair_dashpot.iter().map(|d| d.damper_force * s.dt).collect() };
+    let (a, b) = (impulses(&fast.state), impulses(&tight.state));
+    let largest = b.iter().fold(0.0f64, |m, p| m.max(p.abs()));
+    let gap = a.iter().zip(&b).fold(0.0f64, |m, (x, y)| m.max((x - y).abs()));
+    let bound = 2.0 * rho / (1.0 - rho) * tau * largest;
+    eprintln!(
+        "sweeps {k_fast} at τ = {tau:e}, {k_tight} at 1e-13: ρ = {rho:.3}; largest impulse {largest:e} N·s, gap {gap:e} ({:.2} of the bound)",
+        gap / bound
+    );
+    assert!(largest > 0.0 && gap <= bound, "impulses differ by {gap:e} N·s, bound {bound:e}");
+}
+
+/// Not a test: times the implicit dashpot stage on the heavy-damping set-up, 1 and 2 threads
+/// alternating (the pool from 0 grains on). Prints seconds per step of the stage and sweeps
+/// per step; asserts nothing. `SHEARLAB_DASHPOT_TIMING="N STEPS REPS [ω]"` (default "4000 300 5",
+/// ω the default relaxation).
+/// Run: `$S dashpot_stage_timing --ignored --nocapture`.
+#[test]
+#[ignore]
+fn dashpot_stage_timing() {
+    let arg = std::env::var("SHEARLAB_DASHPOT_TIMING").unwrap_or_else(|_| "4000 300 5".into());
+    let a: Vec<f64> = arg.split_whitespace().map(|x| x.parse().unwrap()).collect();
+    let (n, steps, reps) = (a[0] as usize, a[1] as u64, a[2] as usize);
+    let initial = heavy_damping_state(n, 3);
+    let mut times: [Vec<f64>; 2] = [vec![], vec![]];
+    for rep in 0..reps {
+        for (k, threads) in [1, 2].into_iter().enumerate() {
+            let mut sim = Simulation::new(initial.clone(), threads).unwrap();
+            sim.set_parallel_threshold(0);
+            if let Some(&omega) = a.get(3) {
+                sim.set_dashpot_relaxation(omega);
+            }
+            sim.run_steps(20).unwrap();
+            let before = sim.stats().clone();
+            let t = std::time::Instant::now();
+            sim.run_steps(steps).unwrap();
+            let wall = t.elapsed().as_secs_f64() / steps as f64;
+            let s = sim.stats();
+            let per_step = (s.dashpot_seconds - before.dashpot_seconds) / steps as f64;
+            let sweeps = (s.dashpot_sweeps - before.dashpot_sweeps) as f64 / steps as f64;
+            eprintln!(
+                "rep {rep} threads {threads}: dashpot {:.1} µs/step, {sweeps:.2} sweeps/step, whole step {:.1} µs",
+                per_step * 1e6,
+                wall * 1e6
+            );
+            times[k].push(per_step);
+        }
+    }
+    for (k, threads) in [1, 2].into_iter().enumerate() {
+        let t = &mut times[k];
+        t.sort_by(f64::total_cmp);
+        eprintln!("median dashpot stage, {threads} thread(s), {n} grains: {:.1} µs/step", t[t.len() / 2] * 1e6);
+    }
 }
 
 #[test]
