@@ -485,6 +485,8 @@ struct Workspace {
     extra_f: Vec<Vector3<f64>>,
     extra_t: Vec<Vector3<f64>>,
     bond_out: Vec<(BondLoad, Option<super::laws::bond::BreakMode>)>,
+    /// The machine code of the pair loop ([`Kernels::detect`]; [`Simulation::set_kernels`]).
+    kernels: Kernels,
     /// The implicit dashpot stage's order and rows, rebuilt with the neighbour lists.
     dashpot: DashpotPlan,
     /// Its stopping tolerance, sweep limit ([`Simulation::set_dashpot_tolerance`]) and
@@ -550,6 +552,105 @@ struct View<'a> {
     lever_arm: LeverArm,
     /// The periodic box, for minimum-image separations.
     image: Image,
+}
+
+/// One particle chunk's share of the first force pass: its pairs as i, in list order, with
+/// their side histories (empty where a scene has none), each pair's slot in `j_out`
+/// ([`IN_CHUNK`] if both grains lie in the chunk) and the chunk's first grain `p0`.
+struct ChunkPairs<'a, 'b> {
+    pairs: &'a mut [PairContact],
+    rolling: &'a mut [RollingHistory],
+    dashpot: &'a mut [DashpotHistory],
+    j_slot: &'a [u32],
+    j_out: &'a DisjointSlices<'b, JOut>,
+    p0: usize,
+}
+
+/// Which machine code runs the pair loop ([`chunk_pairs`]): the build's baseline (x86-64: SSE2),
+/// or the same source compiled for AVX2 and FMA where the CPU has them (checked at run time,
+/// so one binary runs on any x86-64). Rust never contracts a·b + c into a fused multiply-add
+/// by itself, so both give the same bits (`invariants::the_avx2_pair_loop_…`); the wider
+/// instruction set saves register copies (three-operand forms) and packs more of nalgebra's
+/// vector arithmetic.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Kernels {
+    Baseline,
+    Avx2Fma,
+}
+
+impl Kernels {
+    /// The fastest this CPU runs: `Avx2Fma` on an x86-64 with AVX2 and FMA, else `Baseline`.
+    /// `SHEARLAB_KERNELS=baseline` in the environment forces the baseline (for comparisons).
+    pub fn detect() -> Self {
+        if std::env::var("SHEARLAB_KERNELS").is_ok_and(|v| v == "baseline") {
+            return Kernels::Baseline;
+        }
+        #[cfg(target_arch = "x86_64")]
+        if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+            return Kernels::Avx2Fma;
+        }
+        Kernels::Baseline
+    }
+}
+
+/// The pairs of one particle chunk ([`ChunkPairs`]) into the chunk's forces `f`, torques `t`
+/// and frictional dissipation `d` (the j side there and then when j lies in the chunk, else
+/// parked in `j_out`); returns the chunk's energy sums. Always inlined, so that each
+/// [`Kernels`] wrapper compiles it (and the contact laws inlined into it) for its own
+/// instruction set.
+#[inline(always)]
+fn chunk_pairs(
+    view: View,
+    table: &PairTable,
+    chunk: ChunkPairs,
+    (f, t, d): (&mut [Vector3<f64>], &mut [Vector3<f64>], &mut [f64]),
+    dt: f64,
+) -> ContactSums {
+    let ChunkPairs { pairs, rolling, dashpot, j_slot, j_out, p0 } = chunk;
+    let p1 = p0 + f.len();
+    let mut local = ContactSums::default();
+    for (k, pc) in pairs.iter_mut().enumerate() {
+        let (i, j) = (pc.i as usize - p0, pc.j as usize);
+        let extras = Extras { rolling: rolling.get_mut(k), dashpot: dashpot.get_mut(k) };
+        let out = eval_pair(view, table, pc, extras, dt);
+        if let Some((o, s)) = &out {
+            f[i] += o.force_i;
+            t[i] += o.torque_i;
+            d[i] += 0.5 * o.friction;
+            local.add(s);
+        }
+        if j < p1 {
+            if let Some((o, _)) = &out {
+                f[j - p0] -= o.force_i;
+                t[j - p0] += o.torque_j;
+                d[j - p0] += 0.5 * o.friction;
+            }
+        } else {
+            let slot = j_slot[k] as usize;
+            // SAFETY: every pair has its own slot, and each pair is in one task.
+            let parked = unsafe { j_out.range(slot, slot + 1) };
+            parked[0] = match &out {
+                Some((o, _)) => JOut { force: -o.force_i, torque: o.torque_j, friction: 0.5 * o.friction },
+                None => JOut::default(),
+            };
+        }
+    }
+    local
+}
+
+/// [`chunk_pairs`] compiled for AVX2 and FMA ([`Kernels::Avx2Fma`]).
+/// # Safety
+/// The CPU must have AVX2 and FMA ([`Kernels::detect`]).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn chunk_pairs_avx2_fma(
+    view: View,
+    table: &PairTable,
+    chunk: ChunkPairs,
+    out: (&mut [Vector3<f64>], &mut [Vector3<f64>], &mut [f64]),
+    dt: f64,
+) -> ContactSums {
+    chunk_pairs(view, table, chunk, out, dt)
 }
 
 /// One grain pair: geometry, the laws, and what each side receives. `None` if apart.
@@ -1168,6 +1269,7 @@ impl Simulation {
                 extra_f: vec![],
                 extra_t: vec![],
                 bond_out: vec![],
+                kernels: Kernels::detect(),
                 dashpot: DashpotPlan { stale: true, ..DashpotPlan::default() },
                 dashpot_solve: (IMPLICIT_DASHPOT_TOLERANCE, IMPLICIT_DASHPOT_MAX_SWEEPS, IMPLICIT_DASHPOT_RELAXATION),
                 stats: StepStats::default(),
@@ -1444,6 +1546,14 @@ impl Simulation {
         } else {
             SystemChoice::off("thread pool", "--threads 1")
         });
+        out.push(match self.ws.kernels {
+            Kernels::Avx2Fma => {
+                SystemChoice::on("AVX2 pair loop", "this CPU has AVX2 and FMA: the pair loop runs in them, with the baseline's bits")
+            }
+            Kernels::Baseline => {
+                SystemChoice::off("AVX2 pair loop", "baseline x86-64 code (no AVX2 and FMA here, or SHEARLAB_KERNELS=baseline)")
+            }
+        });
         let rebuilds = self.ws.stats.rebuilds;
         let mean_r = if n > 0 { st.particles.radius.iter().sum::<f64>() / n as f64 } else { f64::NAN };
         out.push(SystemChoice::on(
@@ -1467,6 +1577,23 @@ impl Simulation {
     /// Counters.
     pub fn stats(&self) -> &StepStats {
         &self.ws.stats
+    }
+
+    /// Runs the pair loop in `kernels` ([`Kernels`]; default [`Kernels::detect`]); tests compare
+    /// the two. Panics if this CPU cannot run them.
+    pub fn set_kernels(&mut self, kernels: Kernels) {
+        if kernels == Kernels::Avx2Fma {
+            #[cfg(target_arch = "x86_64")]
+            assert!(std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma"), "this CPU has no AVX2 and FMA");
+            #[cfg(not(target_arch = "x86_64"))]
+            panic!("AVX2 and FMA kernels exist on x86-64 only");
+        }
+        self.ws.kernels = kernels;
+    }
+
+    /// The machine code the pair loop runs in.
+    pub fn kernels(&self) -> Kernels {
+        self.ws.kernels
     }
 
     /// Stops the implicit dashpot sweeps when no impulse changes by more than `tolerance` of the
@@ -1768,7 +1895,7 @@ impl Simulation {
                 lever_arm: st.lever_arm,
                 image: st.periodic.image(),
             };
-            let (table, walls, colliders) = (&ws.table, &st.walls, &ws.colliders);
+            let (table, walls, colliders, kernels) = (&ws.table, &st.walls, &ws.colliders, ws.kernels);
             let pairs = DisjointSlices::new(&mut st.pairs);
             let (has_rolling, has_dashpot) = (!st.pair_rolling.is_empty(), !st.pair_dashpot.is_empty());
             let pair_rolling = DisjointSlices::new(&mut st.pair_rolling);
@@ -1800,33 +1927,13 @@ impl Simulation {
                         t[a] = extra_t[p0 + a];
                     }
                 }
-                let mut local = ContactSums::default();
-                for (k, pc) in cs.iter_mut().enumerate() {
-                    let (i, j) = (pc.i as usize - p0, pc.j as usize);
-                    let extras = Extras { rolling: rolling.get_mut(k), dashpot: dashpot.get_mut(k) };
-                    let out = eval_pair(view, table, pc, extras, dt);
-                    if let Some((o, s)) = &out {
-                        f[i] += o.force_i;
-                        t[i] += o.torque_i;
-                        d[i] += 0.5 * o.friction;
-                        local.add(s);
-                    }
-                    if j < p1 {
-                        if let Some((o, _)) = &out {
-                            f[j - p0] -= o.force_i;
-                            t[j - p0] += o.torque_j;
-                            d[j - p0] += 0.5 * o.friction;
-                        }
-                    } else {
-                        let slot = j_slot[k0 + k] as usize;
-                        // SAFETY: every pair has its own slot, and each pair is in one task.
-                        let parked = unsafe { j_out.range(slot, slot + 1) };
-                        parked[0] = match &out {
-                            Some((o, _)) => JOut { force: -o.force_i, torque: o.torque_j, friction: 0.5 * o.friction },
-                            None => JOut::default(),
-                        };
-                    }
-                }
+                let chunk = ChunkPairs { pairs: cs, rolling, dashpot, j_slot: &j_slot[k0..k1], j_out: &j_out, p0 };
+                let mut local = match kernels {
+                    #[cfg(target_arch = "x86_64")]
+                    // SAFETY: `Kernels::Avx2Fma` is chosen only where the CPU has both.
+                    Kernels::Avx2Fma => unsafe { chunk_pairs_avx2_fma(view, table, chunk, (f, t, d), dt) },
+                    _ => chunk_pairs(view, table, chunk, (f, t, d), dt),
+                };
                 let mut wall_power = 0.0;
                 for (c, out) in wcs.iter_mut().zip(wouts.iter_mut()) {
                     *out = match eval_wall(view, table, colliders, walls, c, dt) {

@@ -253,6 +253,7 @@ fn the_summary_says_which_systems_a_run_evaluates_and_recommends_implicit_dashpo
                 "implicit normal dashpots",
                 "periodic boundaries",
                 "thread pool",
+                "AVX2 pair loop",
                 "neighbour lists"
             ]
         );

@@ -175,3 +175,38 @@ fn a_saved_state_resumes_bit_for_bit() {
     };
     assert!(physics(&resumed.state) == physics(&straight.state), "the resumed run differs from the uninterrupted one");
 }
+
+#[test]
+fn the_avx2_pair_loop_gives_the_baseline_bits() {
+    // The pair loop compiled for AVX2 and FMA (chosen at run time where the CPU has them) must
+    // step the same bits as the baseline build: Rust contracts no a·b + c into a fused
+    // multiply-add by itself, so only the encoding differs. The benchmark workload at 1 500
+    // grains, stirred (rebuilds with histories), with rolling resistance on (every path of a
+    // pair, its side histories included), 400 steps on one thread with each kernel.
+    use shearlab::dem::sim::Kernels;
+    if Kernels::detect() != Kernels::Avx2Fma {
+        // Not this path's machine: say so rather than pass silently.
+        eprintln!("this CPU (or SHEARLAB_KERNELS) runs the baseline only: nothing to compare");
+        return;
+    }
+    let mut initial = shearlab::app::bench::bench_state(1500, 5);
+    for m in &mut initial.materials {
+        // K_ϕ from a soft K_n^lin (4.21), so the rolling spring stays far inside the step.
+        (m.rolling_shape, m.linear_stiffness) = (0.5, Some(1e4));
+    }
+    for i in 0..initial.particles.len() {
+        let rng = &mut initial.rng;
+        initial.particles.velocity[i] = Vector3::new(rng.range(-1.0, 1.0), rng.range(-1.0, 1.0), rng.range(-1.0, 1.0));
+    }
+    let run = |kernels: Kernels| {
+        let mut sim = Simulation::new(initial.clone(), 1).unwrap();
+        sim.set_kernels(kernels);
+        sim.run_steps(400).unwrap();
+        assert!(sim.stats().rebuilds >= 2, "no neighbour rebuild happened");
+        sim.state
+    };
+    let (a, b) = (run(Kernels::Baseline), run(Kernels::Avx2Fma));
+    assert!(a.contact_count().0 > 1000, "too few contacts to test: {:?}", a.contact_count());
+    assert!(a.pair_rolling.iter().any(|r| r.moment != Vector3::zeros()), "no rolling moment acted");
+    assert!(a == b, "the AVX2 pair loop differs from the baseline");
+}
