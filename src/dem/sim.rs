@@ -578,6 +578,14 @@ pub enum Kernels {
     Avx2Fma,
 }
 
+/// Whether this CPU has AVX2 and FMA (always false off x86-64).
+fn cpu_has_avx2_fma() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    return std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma");
+    #[cfg(not(target_arch = "x86_64"))]
+    false
+}
+
 impl Kernels {
     /// The fastest this CPU runs: `Avx2Fma` on an x86-64 with AVX2 and FMA, else `Baseline`.
     /// `SHEARLAB_KERNELS=baseline` in the environment forces the baseline (for comparisons).
@@ -585,11 +593,7 @@ impl Kernels {
         if std::env::var("SHEARLAB_KERNELS").is_ok_and(|v| v == "baseline") {
             return Kernels::Baseline;
         }
-        #[cfg(target_arch = "x86_64")]
-        if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
-            return Kernels::Avx2Fma;
-        }
-        Kernels::Baseline
+        if cpu_has_avx2_fma() { Kernels::Avx2Fma } else { Kernels::Baseline }
     }
 }
 
@@ -885,9 +889,13 @@ struct DashpotPlan {
     keys: Vec<DashpotKey>,
     /// `keys[start[s]..start[s + 1]]`: slab s.
     start: Vec<usize>,
+    /// The two phases of a sweep ([`dashpot_phases`]).
+    phases: [Vec<usize>; 2],
     /// Each step: slab s's touching, damped contacts at `rows[start[s]..start[s] + active[s]]`.
     rows: Vec<DashpotRow>,
     active: Vec<usize>,
+    /// One phase's per-slab sums (reused, so a sweep allocates nothing).
+    sums: Vec<SlabSums>,
 }
 
 /// The even slabs, then the odd ones: the two phases of a sweep.
@@ -1022,15 +1030,21 @@ fn implicit_dashpot_stage(
         plan.rows.clear();
         plan.rows.resize(plan.keys.len(), DashpotRow::default());
         plan.active = vec![0; plan.slabs];
+        plan.phases = dashpot_phases(plan.slabs);
         plan.stale = false;
     }
     let parallel = pool.is_some() && plan.slabs > 1;
     let solve = |st: &mut SimState, plan: &mut DashpotPlan| -> DashpotStage {
-        let DashpotPlan { slabs, keys, start, rows, active, .. } = plan;
+        let DashpotPlan { slabs, keys, start, phases, rows, active, sums: phase_sums, .. } = plan;
         let (slabs, keys, start) = (*slabs, &keys[..], &start[..]);
-        // Runs `f` on each slab of `list`, in parallel or in order; results in list order.
-        let each = |list: &[usize], f: &(dyn Fn(usize) -> SlabSums + Sync)| -> Vec<SlabSums> {
-            if parallel { list.par_iter().map(|&s| f(s)).collect() } else { list.iter().map(|&s| f(s)).collect() }
+        // Runs `f` on each slab of `list`, in parallel or in order, into `out` in list order.
+        let each = |list: &[usize], f: &(dyn Fn(usize) -> SlabSums + Sync), out: &mut Vec<SlabSums>| {
+            if parallel {
+                list.par_iter().map(|&s| f(s)).collect_into_vec(out);
+            } else {
+                out.clear();
+                out.extend(list.iter().map(|&s| f(s)));
+            }
         };
         // This step's rows: the touching, damped candidates, slab by slab.
         {
@@ -1075,10 +1089,12 @@ fn implicit_dashpot_stage(
                 }
                 m
             };
-            let counts: Vec<usize> = if parallel { (0..slabs).into_par_iter().map(fill).collect() } else { (0..slabs).map(fill).collect() };
-            active.copy_from_slice(&counts);
+            if parallel {
+                active.par_iter_mut().enumerate().for_each(|(s, m)| *m = fill(s));
+            } else {
+                active.iter_mut().enumerate().for_each(|(s, m)| *m = fill(s));
+            }
         }
-        let phases = dashpot_phases(slabs);
         let (mut kinetic_change, mut external_work) = (0.0, 0.0);
         let mut sweeps = 0;
         let Particles { velocity, motion, mass, force, .. } = &mut st.particles;
@@ -1150,8 +1166,9 @@ fn implicit_dashpot_stage(
             // to step); then the sweeps.
             let warm_pass = |s: usize| pass(s, true);
             let sweep_pass = |s: usize| pass(s, false);
-            for phase in &phases {
-                for x in each(phase, &warm_pass) {
+            for phase in phases.iter() {
+                each(phase, &warm_pass, phase_sums);
+                for x in phase_sums.iter() {
                     kinetic_change += x.kinetic_change;
                     external_work += x.external_work;
                 }
@@ -1159,8 +1176,9 @@ fn implicit_dashpot_stage(
             while sweeps < max_sweeps {
                 sweeps += 1;
                 let (mut largest, mut largest_change) = (0.0f64, 0.0f64);
-                for phase in &phases {
-                    for x in each(phase, &sweep_pass) {
+                for phase in phases.iter() {
+                    each(phase, &sweep_pass, phase_sums);
+                    for x in phase_sums.iter() {
                         kinetic_change += x.kinetic_change;
                         external_work += x.external_work;
                         largest = largest.max(x.largest);
@@ -1582,12 +1600,7 @@ impl Simulation {
     /// Runs the pair loop in `kernels` ([`Kernels`]; default [`Kernels::detect`]); tests compare
     /// the two. Panics if this CPU cannot run them.
     pub fn set_kernels(&mut self, kernels: Kernels) {
-        if kernels == Kernels::Avx2Fma {
-            #[cfg(target_arch = "x86_64")]
-            assert!(std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma"), "this CPU has no AVX2 and FMA");
-            #[cfg(not(target_arch = "x86_64"))]
-            panic!("AVX2 and FMA kernels exist on x86-64 only");
-        }
+        assert!(kernels == Kernels::Baseline || cpu_has_avx2_fma(), "this CPU has no AVX2 and FMA");
         self.ws.kernels = kernels;
     }
 
