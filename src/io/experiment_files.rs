@@ -95,7 +95,7 @@ pub struct ExperimentSummary {
     /// At a fast rate it is the drive's start-up spike, and a one-step spike can top it later
     /// (full `rolling_cs0`: 0.327 MPa at 9.4 % against 0.228 MPa in the largest row): it is not
     /// the specimen's strength. The strength angles read [`crate::lab::experiment::specimen_peak`]'s
-    /// row (`angles.peak_strain`), the accuracy suite [`crate::lab::experiment::smoothed_peak`].
+    /// row (`angles.strain`), the accuracy suite [`crate::lab::experiment::smoothed_peak`].
     #[serde(rename = "peak_stress_Pa")]
     pub peak_stress_pa: f64,
     pub strain_at_peak: f64,
@@ -112,6 +112,11 @@ pub struct ExperimentSummary {
     /// confined test ([`StrengthAngles`]).
     #[serde(default)]
     pub angles: Option<StrengthAngles>,
+    /// The same angles mobilised over the last [`crate::lab::experiment::DILATANCY_WINDOW`] of
+    /// the loading, where `band` is read ([`StrengthAngles::mobilised_at`] the last row's
+    /// strain): the band's own friction and dilatancy once the specimen has localised.
+    #[serde(default)]
+    pub angles_at_end: Option<StrengthAngles>,
     /// Why the run stopped early.
     pub error: Option<String>,
     /// Files the experiment wrote into the run directory.
@@ -292,6 +297,7 @@ impl ExperimentFiles {
             broken_tension: st.bonds.broken.iter().filter(|b| matches!(b.mode, BreakMode::Tension)).count(),
             band: Some(band),
             angles: StrengthAngles::of(&load),
+            angles_at_end: load.last().and_then(|m| StrengthAngles::mobilised_at(&load, m.axial_strain)),
             error: error.map(String::from),
             files: files.clone(),
         };

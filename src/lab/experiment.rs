@@ -209,9 +209,10 @@ pub struct Measurement {
     pub coordination: f64,
 }
 
-/// Friction and dilatancy mobilised at the peak of a confined compression test, and the
-/// classic bounds of a plane-strain shear band's inclination to the minor principal stress
-/// direction (here the horizontal: σ₃ is lateral), all in degrees.
+/// Friction and dilatancy mobilised at the peak of a confined compression test (or at a given
+/// strain, [`StrengthAngles::mobilised_at`]), and the classic bounds of a plane-strain shear
+/// band's inclination to the minor principal stress direction (here the horizontal: σ₃ is
+/// lateral), all in degrees.
 ///
 /// - friction angle φ: sin φ = (σ₁ − σ₃)/(σ₁ + σ₃) at the specimen's peak ([`specimen_peak`]:
 ///   the largest row past the drive's start-up), not at the largest row of all, which at a fast
@@ -224,8 +225,10 @@ pub struct Measurement {
 ///   (Vardoulakis & Sulem 1995, ch. 1; Vermeer 1990 for the range a band may take between them).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct StrengthAngles {
-    /// Axial strain at the peak.
-    pub peak_strain: f64,
+    /// Axial strain the angles are read at: the peak's ([`StrengthAngles::of`]) or the one
+    /// asked for ([`StrengthAngles::mobilised_at`]).
+    #[serde(alias = "peak_strain")]
+    pub strain: f64,
     pub friction_deg: f64,
     pub dilatancy_deg: f64,
     pub roscoe_deg: f64,
@@ -243,13 +246,32 @@ impl StrengthAngles {
     /// friction angle to read) or fewer than 3 rows lie in the window.
     pub fn of(rows: &[Measurement]) -> Option<StrengthAngles> {
         let peak = specimen_peak(rows)?;
-        let (s1, s3) = (peak.axial_stress, peak.lateral_stress);
+        Self::read(rows, peak.axial_strain, peak.axial_stress, peak.lateral_stress)
+    }
+
+    /// The angles mobilised at axial strain `strain`: φ from the mean σ₁ and σ₃ of the rows
+    /// within [`DILATANCY_WINDOW`] of it (one row carries the stick-slip noise of the specimen),
+    /// ψ from the slope of ε_v against ε₁ over the same rows, as at the peak. After the peak the
+    /// specimen deforms in its band and its rigid remainder adds no strain, so these are the
+    /// band's own friction and dilatancy, and Roscoe's 45° + ψ/2 is the zero-extension direction
+    /// of the band's current deformation (README, "Band inclinations"). `None` as for
+    /// [`StrengthAngles::of`].
+    pub fn mobilised_at(rows: &[Measurement], strain: f64) -> Option<StrengthAngles> {
+        let near: Vec<&Measurement> = rows.iter().filter(|m| (m.axial_strain - strain).abs() <= DILATANCY_WINDOW).collect();
+        let k = near.len() as f64;
+        let s1 = near.iter().map(|m| m.axial_stress).sum::<f64>() / k;
+        let s3 = near.iter().map(|m| m.lateral_stress).sum::<f64>() / k;
+        Self::read(rows, strain, s1, s3)
+    }
+
+    /// φ from σ₁ and σ₃ (Pa), ψ from the rows within [`DILATANCY_WINDOW`] of `strain`.
+    fn read(rows: &[Measurement], strain: f64, s1: f64, s3: f64) -> Option<StrengthAngles> {
         if !(s3 > 0.0 && s1 > s3) {
             return None;
         }
         let near: Vec<(f64, f64)> = rows
             .iter()
-            .filter(|m| (m.axial_strain - peak.axial_strain).abs() <= DILATANCY_WINDOW)
+            .filter(|m| (m.axial_strain - strain).abs() <= DILATANCY_WINDOW)
             .map(|m| (m.axial_strain, m.volumetric_strain))
             .collect();
         if near.len() < 3 {
@@ -265,7 +287,7 @@ impl StrengthAngles {
         let friction = ((s1 - s3) / (s1 + s3)).asin().to_degrees();
         let dilatancy = (r / (2.0 + r)).clamp(-1.0, 1.0).asin().to_degrees();
         Some(StrengthAngles {
-            peak_strain: peak.axial_strain,
+            strain,
             friction_deg: friction,
             dilatancy_deg: dilatancy,
             roscoe_deg: 45.0 + dilatancy / 2.0,
@@ -1002,10 +1024,37 @@ mod tests {
         assert!((a.friction_deg - phi).abs() < 1e-9 && (a.dilatancy_deg - psi).abs() < 1e-9, "{a:?}");
         assert!((a.coulomb_deg - (45.0 + phi / 2.0)).abs() < 1e-9 && (a.roscoe_deg - (45.0 + psi / 2.0)).abs() < 1e-9);
         assert!(a.roscoe_deg < a.arthur_deg && a.arthur_deg < a.coulomb_deg);
-        assert!((a.peak_strain - 0.03).abs() < 1e-12, "{}", a.peak_strain);
+        assert!((a.strain - 0.03).abs() < 1e-12, "{}", a.strain);
         // Unconfined (σ₃ = 0): no friction angle.
         let free: Vec<Measurement> = rows.iter().map(|m| Measurement { lateral_stress: 0.0, ..*m }).collect();
         assert_eq!(StrengthAngles::of(&free), None);
+    }
+
+    #[test]
+    fn mobilised_angles_read_the_mean_stresses_and_the_dilatancy_about_the_strain_asked_for() {
+        // Softening after a peak at 2 %: from 4 % on σ₁ falls linearly, 2.5e5 Pa at 6 % and
+        // 2.0e5 at 8 %, and the dilation rate falls from r = 0.5 to r = 0.1 (piecewise linear
+        // ε_v, kink at 5 %). Read at 8 % (rows 7–9 %, all at r = 0.1, mean σ₁ = σ₁(8 %) since it is
+        // linear and the rows are symmetric about 8 %): sin φ = (2 − 1)/(2 + 1), sin ψ = 0.1/2.1.
+        let rows: Vec<Measurement> = (0..=100)
+            .map(|k| {
+                let e = 0.001 * f64::from(k);
+                let s1 = if e < 0.04 { 3e5 - 1e7 * (e - 0.02).abs().powi(2) * 25.0 } else { 3e5 - 2.5e6 * (e - 0.04) };
+                let ev = if e < 0.05 { 0.5 * e } else { 0.025 + 0.1 * (e - 0.05) };
+                Measurement { axial_strain: e, axial_stress: s1, lateral_stress: 1e5, volumetric_strain: ev, ..Default::default() }
+            })
+            .collect();
+        let a = StrengthAngles::mobilised_at(&rows, 0.08).unwrap();
+        let (phi, psi) = ((1.0f64 / 3.0).asin().to_degrees(), (0.1f64 / 2.1).asin().to_degrees());
+        assert!((a.friction_deg - phi).abs() < 1e-9 && (a.dilatancy_deg - psi).abs() < 1e-9, "{a:?}");
+        assert!((a.roscoe_deg - (45.0 + psi / 2.0)).abs() < 1e-9 && a.strain == 0.08, "{a:?}");
+        // At the peak the dilation rate is the faster one: the two readings differ.
+        let peak = StrengthAngles::of(&rows).unwrap();
+        assert!((peak.dilatancy_deg - 0.2f64.asin().to_degrees()).abs() < 1e-9 && peak.roscoe_deg > a.roscoe_deg + 3.0, "{peak:?}");
+        // At the last row only the rows before it count (the window is cut by the end).
+        let end = StrengthAngles::mobilised_at(&rows, 0.1).unwrap();
+        assert!((end.dilatancy_deg - psi).abs() < 1e-9, "{end:?}");
+        assert_eq!(StrengthAngles::mobilised_at(&rows[..2], 0.001), None, "two rows give no slope");
     }
 
     #[test]

@@ -5,7 +5,10 @@
 //! of the band REVs shrink from d_R/d50 = 2.5 to 6 (the same run: no second experiment); an
 //! unbonded biaxial specimen loaded to 6 % strain is localised in its rotations, its frictional
 //! dissipation and its local shear strain (its peak comes at ~0.05 % strain: the onset after
-//! the peak is not what is checked). No band inclination is asserted (see the tests).
+//! the peak is not what is checked). The band's inclination is asserted on the full-size specimen
+//! with rolling resistance, between the Roscoe and Coulomb angles of the friction and dilatancy
+//! it mobilises (issue #12); the reduced specimens, 15–17 d50 wide, band at 15–27°, outside any
+//! window, and no inclination is asserted on them.
 
 use std::path::PathBuf;
 
@@ -49,11 +52,16 @@ fn edited_scene(name: &str, stages: Option<&str>, edit: impl Fn(String) -> Strin
     Scene::parse(&path, text).unwrap_or_else(|e| panic!("{e}"))
 }
 
-/// Runs the app to its end, calling `each` after every tick.
-fn run(scene: &Scene, out: &str, mut each: impl FnMut(&mut App)) -> App {
+/// Runs the app to its end on one thread, calling `each` after every tick.
+fn run(scene: &Scene, out: &str, each: impl FnMut(&mut App)) -> App {
+    run_on(scene, out, 1, each)
+}
+
+/// Runs the app to its end on `threads` threads, calling `each` after every tick.
+fn run_on(scene: &Scene, out: &str, threads: usize, mut each: impl FnMut(&mut App)) -> App {
     let out = root().join("target/test-out").join(out);
     let _ = std::fs::remove_dir_all(&out);
-    let mut app = headless_app(scene, &out, 1, false).unwrap();
+    let mut app = headless_app(scene, &out, threads, false).unwrap();
     finish_plugins(&mut app);
     loop {
         app.update();
@@ -535,4 +543,72 @@ fn sliding_ends_follow_the_platens_along_the_axis_and_move_across_it() {
     assert_eq!(travel[0], 0.0, "clamped end rows moved across the axis");
     // A node's travel above 1 % of its radius (1e-6 m): what a clamp would not let through.
     assert!(travel[1] > 1e-6, "sliding end rows did not move across the axis: {:e} m", travel[1]);
+}
+
+#[test]
+fn full_size_rolling_specimen_bands_in_the_window_of_its_mobilised_angles() {
+    // The full plane-strain specimen (6 720 grains, 7 mm ≈ 25 d50 wide) with rolling
+    // resistance c_s = 1.5, loaded to 10 % (`scenes/rolling_cs1_5_soft.ron`: rolling_cs1_5 with
+    // its contacts 100× softer, stiffness level κ = 3.4·10⁴, in the rigid-grain regime; see the
+    // scene). The band of the run's record (local shear strain since loading, 2 d50 boundary
+    // layer out) must lie between Roscoe's 45° + ψ/2 and Coulomb's 45° + φ/2 of the friction
+    // and dilatancy this run mobilises where the band is read, over its last 1 % of strain
+    // (`experiment.json`'s `angles_at_end`): once localised, the specimen deforms in its band,
+    // and these are the band's own angles. Not the peak's: the band forms at 45–49° and stays
+    // there while ψ falls from 16° at the peak to ~5–7°, so the peak's Roscoe angle (53°) lies
+    // 4–8° above every full-size band measured (README, "Band inclinations").
+    //
+    // Tolerance, a resolution: the band's centre plane is fixed where it meets the two
+    // membranes, and on a specimen of grains each of those places is known to about one grain
+    // diameter (which row of grains the band's edge passes). One d50 either way at the two ends,
+    // opposite in sense, over the band's run L = W / cos θ across a specimen of width W, tilts
+    // the plane by δ = atan(2 d50 cos θ / W): 3.0° at θ = 48°, W = 25 d50. Measured against it
+    // (README): band − Roscoe(at 10 %) over five full-size runs with rolling resistance (c_s 0.5,
+    // 1.0, twice 1.5, and this scene) −1.7 to +2.1°; outside it at c_s = 0 (−4.2°), the Hertz
+    // specimen without rolling resistance (−10.8°) and a specimen 20 d50 wide (−2.9, −6.3°).
+    let scene = scene_with_stages("rolling_cs1_5_soft", None);
+    let app = run_on(&scene, "rolling-soft-band", 2, |_| {});
+    let exp = &app.world().resource::<DemExperiment>().0;
+    let st = &app.world().resource::<DemSimulation>().0.state;
+    let last = exp.last();
+    assert!(last.axial_strain > 0.099, "the run ended at strain {}", last.axial_strain);
+    let record = shearlab::io::experiment_files::ExperimentSummary::read(&root().join("target/test-out/rolling-soft-band")).unwrap();
+    let Some(shearlab::io::experiment_files::BandOutcome::Found(band)) = &record.band else {
+        panic!("no band in the record: {:?}", record.band)
+    };
+    assert!(band.localisation.localised && band.detected_from.contains("strain"), "{band:?}");
+    let at_end = record.angles_at_end.expect("a confined test has mobilised angles");
+    let peak = record.angles.expect("a confined test has strength angles");
+    // The width W across the band's run: the extent along x of the grains that stayed with the
+    // specimen, at the end.
+    let stayed = exp.with_specimen(st);
+    let xs: Vec<f64> =
+        (0..st.particles.len()).filter(|&i| stayed[i] && st.particles.motion[i].is_free()).map(|i| st.particles.position[i].x).collect();
+    let width = xs.iter().cloned().fold(f64::MIN, f64::max) - xs.iter().cloned().fold(f64::MAX, f64::min);
+    let theta = band.inclination_deg;
+    let delta = (2.0 * record.d50_m * theta.to_radians().cos() / width).atan().to_degrees();
+    let more: Vec<f64> = band.more_bands.iter().map(|b| b.inclination_deg).collect();
+    eprintln!(
+        "rolling_cs1_5_soft: band {theta:.1}° (more {more:?}), FWHM {:?} d50; at the end φ {:.1}°, ψ {:.1}°: window {:.1}–{:.1}° ± {delta:.1}°; \
+         at the peak ({:.2} %) φ {:.1}°, ψ {:.1}°: {:.1}–{:.1}°; W = {:.2} mm = {:.1} d50",
+        band.width_d50,
+        at_end.friction_deg,
+        at_end.dilatancy_deg,
+        at_end.roscoe_deg,
+        at_end.coulomb_deg,
+        100.0 * peak.strain,
+        peak.friction_deg,
+        peak.dilatancy_deg,
+        peak.roscoe_deg,
+        peak.coulomb_deg,
+        width * 1e3,
+        width / record.d50_m
+    );
+    assert!(0.0 < at_end.dilatancy_deg && at_end.dilatancy_deg < at_end.friction_deg, "{at_end:?}");
+    assert!(
+        at_end.roscoe_deg - delta <= theta && theta <= at_end.coulomb_deg + delta,
+        "band at {theta:.2}° outside Roscoe {:.2}° – Coulomb {:.2}° (± {delta:.2}°) of the angles mobilised at the end",
+        at_end.roscoe_deg,
+        at_end.coulomb_deg
+    );
 }
