@@ -563,9 +563,10 @@ fn full_size_rolling_specimen_bands_in_the_window_of_its_mobilised_angles() {
     // diameter (which row of grains the band's edge passes). One d50 either way at the two ends,
     // opposite in sense, over the band's run L = W / cos θ across a specimen of width W, tilts
     // the plane by δ = atan(2 d50 cos θ / W): 3.0° at θ = 48°, W = 25 d50. Measured against it
-    // (README): band − Roscoe(at 10 %) over five full-size runs with rolling resistance (c_s 0.5,
-    // 1.0, twice 1.5, and this scene) −1.7 to +2.1°; outside it at c_s = 0 (−4.2°), the Hertz
-    // specimen without rolling resistance (−10.8°) and a specimen 20 d50 wide (−2.9, −6.3°).
+    // (README): band − Roscoe(at 10 %) over seven full-size runs with rolling resistance (c_s
+    // 0.5, 1.0, twice 1.5, 1.5 with K_n/10, this scene on seeds 7 and 8) −1.9 to +4.8°; outside
+    // it at c_s = 0 (−4.4°), the Hertz specimen without rolling resistance (−10.7°) and a
+    // specimen 20 d50 wide (−2.9, −6.2°).
     let scene = scene_with_stages("rolling_cs1_5_soft", None);
     let app = run_on(&scene, "rolling-soft-band", 2, |_| {});
     let exp = &app.world().resource::<DemExperiment>().0;
