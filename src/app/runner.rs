@@ -351,7 +351,7 @@ pub fn write_outputs(
         if let Some(exp) = experiment.as_mut() {
             let row = exp.0.record(&sim.state);
             if let Some(Some(files)) = experiment_files.as_mut().map(|f| f.files.as_mut())
-                && let Err(e) = files.record(&row)
+                && let Err(e) = files.record(&row, &sim.state)
             {
                 status.error.get_or_insert(format!("writing experiment.csv: {e}"));
             }

@@ -22,7 +22,9 @@ use crate::io::band_files::analyse_band;
 use crate::io::chart::{Chart, Series};
 use crate::io::checkpoint::ExperimentCheckpoint;
 use crate::io::run_files::{CsvStream, read_state, state_file, write_state};
-use crate::lab::experiment::{Experiment, ExperimentRow, Measurement, Stage, StageKind, StageRecord, StrengthAngles};
+use crate::lab::experiment::{
+    Experiment, ExperimentRow, Measurement, START_STRAIN, Stage, StageKind, StageRecord, StrengthAngles, specimen_peak,
+};
 use crate::prep::specimen::Section;
 
 /// Columns of `experiment.csv` (SI: s, Pa, m, m², J; strains and the inertial number
@@ -108,6 +110,14 @@ pub struct ExperimentSummary {
     pub broken_tension: usize,
     /// The band of the final state, or why there is none.
     pub band: Option<BandOutcome>,
+    /// The band of the state at the specimen's peak (`angles.strain`'s row, kept in memory
+    /// while the run goes on; its maps in `band_peak/`), where a brittle specimen's band starts
+    /// (thesis Fig 5.3, point 1): after the peak a bonded cylinder shatters within a row and
+    /// flings a fifth of its grains, and the final state's band is that of the remains (README,
+    /// "Band inclinations"). `None` when the peak is the final row (nothing after it to tell
+    /// apart) or no loading was reached.
+    #[serde(default)]
+    pub band_at_peak: Option<BandOutcome>,
     /// Friction and dilatancy at the peak and the band inclinations they bound, for a
     /// confined test ([`StrengthAngles`]).
     #[serde(default)]
@@ -177,13 +187,17 @@ pub struct ExperimentFiles {
     curves: Vec<Measurement>,
     /// The state at the start of loading, once saved (the reference of the band analysis).
     reference: Option<SimState>,
+    /// The state of the largest loading row so far past [`START_STRAIN`], with its axial stress
+    /// (Pa): the specimen's peak ([`crate::lab::experiment::specimen_peak`]) once the run ends.
+    /// Not carried through a checkpoint.
+    peak: Option<(f64, SimState)>,
 }
 
 impl ExperimentFiles {
     /// Opens `dir/experiment.csv` (the directory must exist).
     pub fn create(dir: &Path) -> io::Result<Self> {
         let csv = CsvStream::create(dir.join("experiment.csv"), EXPERIMENT_COLUMNS)?;
-        Ok(Self { dir: dir.into(), csv, curves: vec![], reference: None })
+        Ok(Self { dir: dir.into(), csv, curves: vec![], reference: None, peak: None })
     }
 
     /// Flushes `experiment.csv` and returns what a checkpoint keeps of these files, with the
@@ -220,14 +234,20 @@ impl ExperimentFiles {
     /// to. Returns the files and the experiment.
     pub fn resume(dir: &Path, c: ExperimentCheckpoint, reference: Option<SimState>) -> Result<(Self, Experiment), String> {
         let csv = CsvStream::resume(dir, &c.csv).map_err(|e| format!("{}: {e}", dir.join(&c.csv.file).display()))?;
-        Ok((Self { dir: dir.into(), csv, curves: c.curves, reference }, c.experiment))
+        Ok((Self { dir: dir.into(), csv, curves: c.curves, reference, peak: None }, c.experiment))
     }
 
-    /// Appends one row to `experiment.csv`.
-    pub fn record(&mut self, row: &ExperimentRow) -> io::Result<()> {
+    /// Appends one row, measured on `st`, to `experiment.csv`; keeps `st` if the row is the
+    /// largest loading row so far (a copy of the state per rising row while the specimen hardens:
+    /// a few MB, against thousands of steps between rows).
+    pub fn record(&mut self, row: &ExperimentRow, st: &SimState) -> io::Result<()> {
         self.csv.record(experiment_fields(row))?;
         if matches!(row.stage, Some(StageKind::Load) | None) {
-            self.curves.push(row.measurement);
+            let m = row.measurement;
+            self.curves.push(m);
+            if m.axial_strain >= START_STRAIN && m.axial_stress.is_finite() && self.peak.as_ref().is_none_or(|p| m.axial_stress > p.0) {
+                self.peak = Some((m.axial_stress, st.clone()));
+            }
         }
         Ok(())
     }
@@ -244,7 +264,7 @@ impl ExperimentFiles {
     /// `st`; returns their names.
     pub fn finish(self, exp: &Experiment, st: &SimState, error: Option<&str>) -> io::Result<Vec<String>> {
         // experiment.json lists what the end of the run wrote; the caller hears of the CSV too.
-        let Self { dir: out, csv, curves: load, reference } = self;
+        let Self { dir: out, csv, curves: load, reference, peak } = self;
         csv.finish()?;
         let mut streamed = vec!["experiment.csv".to_string()];
         let mut files = vec![];
@@ -282,6 +302,7 @@ impl ExperimentFiles {
             }
         }
         let band = band_analysis(reference.as_ref(), &out, exp, st, &mut files);
+        let band_at_peak = peak_band_analysis(reference.as_ref(), &out, exp, &load, peak, st, &mut files);
         let summary = ExperimentSummary {
             stages: exp.records.clone(),
             stage_plan: exp.plan.stages.clone(),
@@ -296,6 +317,7 @@ impl ExperimentFiles {
             bonds_broken: st.bonds.broken.len(),
             broken_tension: st.bonds.broken.iter().filter(|b| matches!(b.mode, BreakMode::Tension)).count(),
             band: Some(band),
+            band_at_peak,
             angles: StrengthAngles::of(&load),
             angles_at_end: load.last().and_then(|m| StrengthAngles::mobilised_at(&load, m.axial_strain)),
             error: error.map(String::from),
@@ -334,6 +356,37 @@ fn band_analysis(reference: Option<&SimState>, dir: &Path, exp: &Experiment, st:
         }
         Err(e) => failed(e),
     }
+}
+
+/// The band analysis of the state at the specimen's peak, `peak` as kept by
+/// [`ExperimentFiles::record`], into `dir/band_peak/`; `None` when there is no peak or it is the
+/// final state `st`.
+fn peak_band_analysis(
+    reference: Option<&SimState>,
+    dir: &Path,
+    exp: &Experiment,
+    load: &[Measurement],
+    peak: Option<(f64, SimState)>,
+    st: &SimState,
+    files: &mut Vec<String>,
+) -> Option<BandOutcome> {
+    let row = specimen_peak(load)?;
+    let failed = |error: String| Some(BandOutcome::Failed { error });
+    let Some((stress, state)) = peak.filter(|p| p.0 == row.axial_stress) else {
+        return failed(format!(
+            "the state of the peak (strain {}) was not kept: the run resumed from a checkpoint after it; \
+             `shearlab band DIR --step N` analyses a state saved with --save-states",
+            row.axial_strain
+        ));
+    };
+    debug_assert_eq!(stress, row.axial_stress);
+    if state.step == st.step {
+        return None;
+    }
+    let mut written = vec![];
+    let outcome = band_analysis(reference, &dir.join("band_peak"), exp, &state, &mut written);
+    files.extend(written.into_iter().map(|f| format!("band_peak/{f}")));
+    Some(outcome)
 }
 
 fn chart(path: &Path, title: &str, x: &str, y: &str, points: Vec<(f64, f64)>) -> io::Result<()> {

@@ -275,6 +275,27 @@ fn bonded_cylinder_fails_along_a_band_of_broken_bonds_absent_before_the_peak() {
     // in the band is printed, not asserted (within the REVs' scatter on this specimen). Not
     // asserted either: the band's inclination.
     let out = root().join("target/test-out/uniaxial-band");
+    // The record's band at the peak is that of the state at the specimen's peak row: the
+    // largest loading row of experiment.csv past the drive's start-up (`specimen_peak`), not the
+    // final state's (this cylinder shatters within a row of its peak). Its inclination is
+    // printed, not asserted: at the peak four cylinders put their broken bonds at 34–60°
+    // (README, "Band inclinations").
+    let record = shearlab::io::experiment_files::ExperimentSummary::read(&out).unwrap();
+    let rows = shearlab::io::experiment_files::read_experiment_rows(&out).unwrap();
+    let peak_row = rows
+        .iter()
+        .filter(|r| matches!(r.stage.as_str(), "load" | "done") && r.axial_strain >= shearlab::lab::experiment::START_STRAIN)
+        .max_by(|a, b| a.axial_stress.total_cmp(&b.axial_stress))
+        .expect("loading rows");
+    let Some(shearlab::io::experiment_files::BandOutcome::Found(at_peak)) = &record.band_at_peak else {
+        panic!("no band at the peak in the record: {:?}", record.band_at_peak)
+    };
+    assert_eq!(at_peak.step, peak_row.step, "band at the peak analysed at step {}, the peak row is at {}", at_peak.step, peak_row.step);
+    assert!(at_peak.step < st.step && at_peak.detected_from.contains("broken"), "{at_peak:?}");
+    eprintln!(
+        "bonded cylinder: band at the peak (strain {:.4}) {:.1}°, L = {:.2}; at the end {:.1}°",
+        peak_row.axial_strain, at_peak.inclination_deg, at_peak.localisation.ratio, end.inclination_deg
+    );
     let step0 = exp.load_start_step().expect("loading started");
     let path = shearlab::io::run_files::state_file(&out, step0);
     let reference: SimState = serde_json::from_slice(&std::fs::read(&path).unwrap()).unwrap();
