@@ -278,7 +278,7 @@ fn bonded_cylinder_fails_along_a_band_of_broken_bonds_absent_before_the_peak() {
     // The record's band at the peak is that of the state at the specimen's peak row: the
     // largest loading row of experiment.csv past the drive's start-up (`specimen_peak`), not the
     // final state's (this cylinder shatters within a row of its peak). Its inclination is
-    // printed, not asserted: at the peak four cylinders put their broken bonds at 34–60°
+    // printed, not asserted: at the peak six cylinders put their broken bonds at 17–60°
     // (README, "Band inclinations").
     let record = shearlab::io::experiment_files::ExperimentSummary::read(&out).unwrap();
     let rows = shearlab::io::experiment_files::read_experiment_rows(&out).unwrap();
