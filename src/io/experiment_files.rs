@@ -23,7 +23,7 @@ use crate::io::chart::{Chart, Series};
 use crate::io::checkpoint::ExperimentCheckpoint;
 use crate::io::run_files::{CsvStream, read_state, state_file, write_state};
 use crate::lab::experiment::{
-    Experiment, ExperimentRow, Measurement, START_STRAIN, Stage, StageKind, StageRecord, StrengthAngles, specimen_peak,
+    Experiment, ExperimentRow, Measurement, Stage, StageKind, StageRecord, StrengthAngles, may_be_the_peak, specimen_peak,
 };
 use crate::prep::specimen::Section;
 
@@ -187,8 +187,8 @@ pub struct ExperimentFiles {
     curves: Vec<Measurement>,
     /// The state at the start of loading, once saved (the reference of the band analysis).
     reference: Option<SimState>,
-    /// The state of the largest loading row so far past [`START_STRAIN`], with its axial stress
-    /// (Pa): the specimen's peak ([`crate::lab::experiment::specimen_peak`]) once the run ends.
+    /// The state of the largest loading row so far that [`may_be_the_peak`] (the last of equal
+    /// ones), with its axial stress (Pa): the specimen's peak ([`specimen_peak`]) once the run ends.
     /// Not carried through a checkpoint.
     peak: Option<(f64, SimState)>,
 }
@@ -245,7 +245,7 @@ impl ExperimentFiles {
         if matches!(row.stage, Some(StageKind::Load) | None) {
             let m = row.measurement;
             self.curves.push(m);
-            if m.axial_strain >= START_STRAIN && m.axial_stress.is_finite() && self.peak.as_ref().is_none_or(|p| m.axial_stress > p.0) {
+            if may_be_the_peak(&m) && self.peak.as_ref().is_none_or(|p| m.axial_stress >= p.0) {
                 self.peak = Some((m.axial_stress, st.clone()));
             }
         }
@@ -372,14 +372,13 @@ fn peak_band_analysis(
 ) -> Option<BandOutcome> {
     let row = specimen_peak(load)?;
     let failed = |error: String| Some(BandOutcome::Failed { error });
-    let Some((stress, state)) = peak.filter(|p| p.0 == row.axial_stress) else {
+    let Some((_, state)) = peak.filter(|p| p.0 == row.axial_stress) else {
         return failed(format!(
             "the state of the peak (strain {}) was not kept: the run resumed from a checkpoint after it; \
              `shearlab band DIR --step N` analyses a state saved with --save-states",
             row.axial_strain
         ));
     };
-    debug_assert_eq!(stress, row.axial_stress);
     if state.step == st.step {
         return None;
     }

@@ -246,7 +246,7 @@ impl StrengthAngles {
     /// friction angle to read) or fewer than 3 rows lie in the window.
     pub fn of(rows: &[Measurement]) -> Option<StrengthAngles> {
         let peak = specimen_peak(rows)?;
-        Self::read(rows, peak.axial_strain, peak.axial_stress, peak.lateral_stress)
+        Self::read(&window(rows, peak.axial_strain), peak.axial_strain, peak.axial_stress, peak.lateral_stress)
     }
 
     /// The angles mobilised at axial strain `strain`: φ from the mean σ₁ and σ₃ of the rows
@@ -257,23 +257,19 @@ impl StrengthAngles {
     /// of the band's current deformation (README, "Band inclinations"). `None` as for
     /// [`StrengthAngles::of`].
     pub fn mobilised_at(rows: &[Measurement], strain: f64) -> Option<StrengthAngles> {
-        let near: Vec<&Measurement> = rows.iter().filter(|m| (m.axial_strain - strain).abs() <= DILATANCY_WINDOW).collect();
+        let near = window(rows, strain);
         let k = near.len() as f64;
         let s1 = near.iter().map(|m| m.axial_stress).sum::<f64>() / k;
         let s3 = near.iter().map(|m| m.lateral_stress).sum::<f64>() / k;
-        Self::read(rows, strain, s1, s3)
+        Self::read(&near, strain, s1, s3)
     }
 
-    /// φ from σ₁ and σ₃ (Pa), ψ from the rows within [`DILATANCY_WINDOW`] of `strain`.
-    fn read(rows: &[Measurement], strain: f64, s1: f64, s3: f64) -> Option<StrengthAngles> {
+    /// φ from σ₁ and σ₃ (Pa), ψ from the rows `near` ([`window`] about `strain`).
+    fn read(near: &[&Measurement], strain: f64, s1: f64, s3: f64) -> Option<StrengthAngles> {
         if !(s3 > 0.0 && s1 > s3) {
             return None;
         }
-        let near: Vec<(f64, f64)> = rows
-            .iter()
-            .filter(|m| (m.axial_strain - strain).abs() <= DILATANCY_WINDOW)
-            .map(|m| (m.axial_strain, m.volumetric_strain))
-            .collect();
+        let near: Vec<(f64, f64)> = near.iter().map(|m| (m.axial_strain, m.volumetric_strain)).collect();
         if near.len() < 3 {
             return None;
         }
@@ -297,6 +293,11 @@ impl StrengthAngles {
     }
 }
 
+/// The rows within [`DILATANCY_WINDOW`] of axial strain `strain`, in order.
+fn window(rows: &[Measurement], strain: f64) -> Vec<&Measurement> {
+    rows.iter().filter(|m| (m.axial_strain - strain).abs() <= DILATANCY_WINDOW).collect()
+}
+
 /// Width of the running mean of [`smoothed_peak`]: 1 % axial strain, six rows of the shipped
 /// biaxial scenes. One row's stress carries the specimen's stick-slip noise (±5 % at 1 400
 /// grains, measured); the mean over six rows a third of it.
@@ -313,9 +314,13 @@ pub const START_STRAIN: f64 = 5.0 * LOAD_RAMP_STRAIN;
 /// is one row wide (the bonded cylinder's falls 15 % within ±0.5 % strain), so no smoothing
 /// here: [`smoothed_peak`] is for comparing noisy unbonded runs.
 pub fn specimen_peak(rows: &[Measurement]) -> Option<&Measurement> {
-    rows.iter()
-        .filter(|m| m.axial_strain >= START_STRAIN && m.axial_stress.is_finite())
-        .max_by(|a, b| a.axial_stress.total_cmp(&b.axial_stress))
+    rows.iter().filter(|m| may_be_the_peak(m)).max_by(|a, b| a.axial_stress.total_cmp(&b.axial_stress))
+}
+
+/// Whether row `m` counts for [`specimen_peak`]: past [`START_STRAIN`], with a finite stress.
+/// Of rows with equal stresses the peak is the last (`max_by`).
+pub fn may_be_the_peak(m: &Measurement) -> bool {
+    m.axial_strain >= START_STRAIN && m.axial_stress.is_finite()
 }
 
 /// The largest running mean of the axial stress over [`SMOOTHING_STRAIN`] of strain (each row
