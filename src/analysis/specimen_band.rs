@@ -9,6 +9,7 @@ use serde::{Deserialize, Serialize};
 use crate::analysis::band::{BandInput, BandParams, BandReport, BandSearch, Localisation, detect_bands};
 use crate::analysis::local_strain::{DEFAULT_RADIUS_D50, deviatoric_strain};
 use crate::analysis::membership::stayed_with_specimen;
+use crate::analysis::pieces::{Pieces, pieces};
 use crate::dem::SimState;
 use crate::prep::specimen::WallRole;
 
@@ -159,6 +160,10 @@ pub struct BandSummary {
     /// Grains of the specimen's material that left it (fragments, escaped grains).
     pub grains_left_specimen: usize,
     pub separation: Option<Separation>,
+    /// The pieces the bonded state has broken into and where the pieces holding its driven
+    /// ends came away ([`crate::analysis::pieces`]); `None` without bonds.
+    #[serde(default)]
+    pub pieces: Option<Pieces>,
     pub notes: Vec<String>,
     /// Bands crossing the first, strongest first (an X of conjugate bands gives one here).
     #[serde(default)]
@@ -276,6 +281,7 @@ pub fn analyse_specimen_band(
         grains_voting: include.iter().filter(|&&x| x).count(),
         grains_left_specimen: left,
         separation,
+        pieces: pieces(current),
         notes: report.notes.clone(),
         more_bands: more.iter().map(BandPlane::of).collect(),
     };

@@ -292,6 +292,28 @@ fn bonded_cylinder_fails_along_a_band_of_broken_bonds_absent_before_the_peak() {
     };
     assert_eq!(at_peak.step, peak_row.step, "band at the peak analysed at step {}, the peak row is at {}", at_peak.step, peak_row.step);
     assert!(at_peak.step < st.step && at_peak.detected_from.contains("broken"), "{at_peak:?}");
+    // Thesis §5.2: the bonds in the band "successively fail until the specimen is fully
+    // separated" (Fig 5.3, point 2). Read from the bonds themselves (`analysis::pieces`): at the
+    // peak one piece still joins the driven top and bottom layers; at the failed state no piece
+    // does.
+    let Some(shearlab::io::experiment_files::BandOutcome::Found(at_end)) = &record.band else {
+        panic!("no band of the final state in the record: {:?}", record.band)
+    };
+    let (pieces_peak, pieces_end) =
+        (at_peak.pieces.as_ref().expect("pieces at the peak"), at_end.pieces.as_ref().expect("pieces at the end"));
+    assert_eq!(pieces_peak.ends_joined, Some(true), "the ends already apart at the peak: {pieces_peak:?}");
+    assert_eq!(pieces_end.ends_joined, Some(false), "the failed cylinder still joins its ends: {pieces_end:?}");
+    let (top, bottom) = (pieces_end.top.as_ref().unwrap(), pieces_end.bottom.as_ref().unwrap());
+    eprintln!(
+        "bonded cylinder: {} pieces at the end (largest {:?}, {} loose grains); the top piece came away along {:.1}° (rms {:.2} d50), the bottom one along {:.1}° (rms {:.2} d50)",
+        pieces_end.count,
+        pieces_end.largest,
+        pieces_end.loose,
+        top.inclination_deg,
+        top.rms_m / record.d50_m,
+        bottom.inclination_deg,
+        bottom.rms_m / record.d50_m
+    );
     eprintln!(
         "bonded cylinder: band at the peak (strain {:.4}) {:.1}°, L = {:.2}; at the end {:.1}°",
         peak_row.axial_strain, at_peak.inclination_deg, at_peak.localisation.ratio, end.inclination_deg
