@@ -55,23 +55,7 @@ pub fn stayed_with_specimen(positions: &[Vector3<f64>], radii: &[f64], grains: &
     let r_max = r.iter().copied().fold(0.0, f64::max);
     let mut grid = CellGrid::default();
     grid.rebuild(&x, 2.0 * r_max + gap, &Periodic::none());
-    // Union–find with the smaller index as root: the partition, hence the result, does not
-    // depend on the pair order.
-    let mut parent: Vec<usize> = (0..ids.len()).collect();
-    fn root(parent: &mut [usize], mut a: usize) -> usize {
-        while parent[a] != a {
-            parent[a] = parent[parent[a]];
-            a = parent[a];
-        }
-        a
-    }
-    for (i, j) in grid.candidate_pairs(&x, &r, gap, None) {
-        let (a, b) = (root(&mut parent, i as usize), root(&mut parent, j as usize));
-        if a != b {
-            parent[a.max(b)] = a.min(b);
-        }
-    }
-    let roots: Vec<usize> = (0..ids.len()).map(|k| root(&mut parent, k)).collect();
+    let roots = components(ids.len(), grid.candidate_pairs(&x, &r, gap, None).into_iter().map(|(i, j)| (i as usize, j as usize)));
     let mut size = vec![0usize; ids.len()];
     for &a in &roots {
         size[a] += 1;
@@ -83,4 +67,25 @@ pub fn stayed_with_specimen(positions: &[Vector3<f64>], radii: &[f64], grains: &
         out[i] = s == largest || s as f64 >= least;
     }
     out
+}
+
+/// The connected components of the graph on `0..n` with edges `pairs`: for each node, the
+/// smallest node of its component. Union–find with the smaller index as root, so the
+/// partition, and the labels, do not depend on the order of the pairs.
+pub fn components(n: usize, pairs: impl IntoIterator<Item = (usize, usize)>) -> Vec<usize> {
+    let mut parent: Vec<usize> = (0..n).collect();
+    fn root(parent: &mut [usize], mut a: usize) -> usize {
+        while parent[a] != a {
+            parent[a] = parent[parent[a]];
+            a = parent[a];
+        }
+        a
+    }
+    for (i, j) in pairs {
+        let (a, b) = (root(&mut parent, i), root(&mut parent, j));
+        if a != b {
+            parent[a.max(b)] = a.min(b);
+        }
+    }
+    (0..n).map(|k| root(&mut parent, k)).collect()
 }

@@ -10,6 +10,7 @@
 use nalgebra::{Matrix3, SymmetricEigen, Vector3};
 use serde::{Deserialize, Serialize};
 
+use crate::analysis::membership::components;
 use crate::dem::SimState;
 
 /// How many of the largest pieces [`Pieces::largest`] lists.
@@ -60,21 +61,7 @@ pub fn pieces(st: &SimState) -> Option<Pieces> {
         return None;
     }
     let n = st.particles.len();
-    let mut root: Vec<usize> = (0..n).collect();
-    fn find(root: &mut [usize], mut a: usize) -> usize {
-        while root[a] != a {
-            root[a] = root[root[a]];
-            a = root[a];
-        }
-        a
-    }
-    for b in &st.bonds.bonds {
-        let (a, c) = (find(&mut root, b.i as usize), find(&mut root, b.j as usize));
-        if a != c {
-            root[a.max(c)] = a.min(c);
-        }
-    }
-    let piece: Vec<usize> = (0..n).map(|i| find(&mut root, i)).collect();
+    let piece = components(n, st.bonds.bonds.iter().map(|b| (b.i as usize, b.j as usize)));
     let bonded: Vec<bool> = (0..n).map(|i| st.bonds.initial_per_grain.get(i).is_some_and(|&k| k > 0)).collect();
     let mut size = vec![0usize; n];
     for i in (0..n).filter(|&i| bonded[i]) {
