@@ -204,8 +204,9 @@ fn membrane_confined_specimen_at_rest(edit: fn(String) -> String, out: &str) {
 
 #[test]
 fn bonded_cylinder_fails_along_a_band_of_broken_bonds_absent_before_the_peak() {
-    // The reduced bonded cylinder (1 200 grains, Table 5.1 binder) in uniaxial compression
-    // until the stress has fallen below 30 % of its peak. Localisation measure (src/band.rs):
+    // The reduced bonded cylinder (1 200 grains, Table 5.1 binder) in uniaxial compression to
+    // 8 % axial strain (the shipped stages: their 30 % stress-drop criterion counts only past
+    // twice the peak strain, 8.4 %, so it never ends this run). Localisation measure (src/band.rs):
     // L = (share of the 15 % highest-scoring grains inside the best slab 4 d50 wide) / (share
     // of all grains inside it), score = broken fraction of a grain's initial bonds; random
     // scores give L ≤ 1.3 (band tests, six random specimens), a band is claimed from L ≥ 1.5.
