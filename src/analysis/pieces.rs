@@ -72,7 +72,7 @@ pub fn pieces(st: &SimState) -> Option<Pieces> {
     let loose = (0..n).filter(|&i| bonded[i] && size[piece[i]] == 1).count();
 
     let p = &st.particles;
-    let driven: Vec<usize> = (0..n).filter(|&i| bonded[i] && (p.motion[i].velocity.is_some() || p.motion[i].along.is_some())).collect();
+    let driven: Vec<usize> = (0..n).filter(|&i| bonded[i] && !p.motion[i].is_free()).collect();
     let (mut top, mut bottom) = (None, None);
     let mut ends_joined = None;
     if let (Some(lo), Some(hi)) =
@@ -112,7 +112,7 @@ fn surface(st: &SimState, piece: &[usize], which: usize, grains: usize) -> Optio
 
 /// The least-squares plane through `points` (at least 3): its angle to the horizontal
 /// (degrees), the points' rms distance from it (m) and their centroid (m).
-pub fn best_plane(points: &[Vector3<f64>]) -> Option<(f64, f64, Vector3<f64>)> {
+fn best_plane(points: &[Vector3<f64>]) -> Option<(f64, f64, Vector3<f64>)> {
     if points.len() < 3 {
         return None;
     }
