@@ -273,14 +273,12 @@ fn bonded_cylinder_fails_along_a_band_of_broken_bonds_absent_before_the_peak() {
     // size (HOMOGENISATION.md §7; thesis §6.2, Figs 6.6–6.7). Reference: the
     // state the experiment saved at the start of loading. What this asserts is the shrinkage
     // only, which any boundary average over more grains shows; that the indicators concentrate
-    // in the band is printed, not asserted (within the REVs' scatter on this specimen). Not
-    // asserted either: the band's inclination.
+    // in the band is printed, not asserted (within the REVs' scatter on this specimen). The
+    // band's inclination is asserted at the peak, below.
     let out = root().join("target/test-out/uniaxial-band");
     // The record's band at the peak is that of the state at the specimen's peak row: the
     // largest loading row of experiment.csv past the drive's start-up (`specimen_peak`), not the
-    // final state's (this cylinder shatters within a row of its peak). Its inclination is
-    // printed, not asserted: at the peak six cylinders put their broken bonds at 17–60°
-    // (README, "Band inclinations").
+    // final state's (this cylinder shatters within a row of its peak).
     let record = shearlab::io::experiment_files::ExperimentSummary::read(&out).unwrap();
     let rows = shearlab::io::experiment_files::read_experiment_rows(&out).unwrap();
     let peak_row = rows
@@ -293,6 +291,22 @@ fn bonded_cylinder_fails_along_a_band_of_broken_bonds_absent_before_the_peak() {
     };
     assert_eq!(at_peak.step, peak_row.step, "band at the peak analysed at step {}, the peak row is at {}", at_peak.step, peak_row.step);
     assert!(at_peak.step < st.step && at_peak.detected_from.contains("broken"), "{at_peak:?}");
+    // Thesis §5.2: "a primary shear-band under 45° evolves at the peak load". On one cylinder
+    // that angle is a draw from a wide distribution: over 22 seeds of this specimen (README, "The
+    // bonded cylinder over 22 seeds") the band of the broken bonds at the peak row lies at
+    // 42.5° in the mean, standard error 3.2° (the thesis's 45° inside the mean's 95 % interval),
+    // standard deviation σ = 15.1° from one seed to the next. The tolerance for one cylinder is
+    // therefore 2σ: 45° ± 30.2° holds one realisation with ≈ 95 % probability (21 of the 22
+    // seeds, if they scatter normally about 45°). It excludes a near-horizontal slab (spalling,
+    // under 15°) and an axial split (over 75°); it cannot tell the peak's band from the remains'
+    // after the cascade (23° in the mean): the step assertion above does that.
+    const THESIS_DEG: f64 = 45.0;
+    const SEED_SIGMA_DEG: f64 = 15.1;
+    assert!(
+        (at_peak.inclination_deg - THESIS_DEG).abs() <= 2.0 * SEED_SIGMA_DEG,
+        "band of broken bonds at the peak at {:.1}°, outside the thesis's {THESIS_DEG}° ± 2σ ({SEED_SIGMA_DEG}° over 22 seeds)",
+        at_peak.inclination_deg
+    );
     // Thesis §5.2: the bonds in the band "successively fail until the specimen is fully
     // separated" (Fig 5.3, point 2). Read from the bonds themselves (`analysis::pieces`): at the
     // peak one piece still joins the driven top and bottom layers; at the failed state no piece
