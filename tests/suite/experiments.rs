@@ -296,9 +296,9 @@ fn bonded_cylinder_fails_along_a_band_of_broken_bonds_absent_before_the_peak() {
     // bonded cylinder over 22 seeds") the band of the broken bonds at the peak row lies at
     // 42.5° in the mean, standard error 3.2° (the thesis's 45° inside the mean's 95 % interval),
     // standard deviation σ = 15.1° from one seed to the next. The tolerance for one cylinder is
-    // therefore 2σ: 45° ± 30.2° holds one realisation with ≈ 95 % probability (21 of the 22
-    // seeds, if they scatter normally about 45°). It excludes a near-horizontal slab (spalling,
-    // under 15°) and an axial split (over 75°); it cannot tell the peak's band from the remains'
+    // therefore 2σ: if cylinders scatter normally about 45°, 45° ± 30.2° holds one of them with
+    // ≈ 95 % probability (21 of the 22 measured seeds lie inside). It excludes a near-horizontal
+    // slab (spalling, under 15°) and an axial split (over 75°); it cannot tell the peak's band from the remains'
     // after the cascade (23° in the mean): the step assertion above does that.
     const THESIS_DEG: f64 = 45.0;
     const SEED_SIGMA_DEG: f64 = 15.1;
